@@ -1,0 +1,20 @@
+# dugmr: one Hydra app; `stage=<name>` picks what runs (see docs/cli.md).
+defaults:
+  - env: corridor
+  - stage: demo
+  - logger: csv
+  - _self_
+
+seed: 0
+device: cpu
+# Where a stage writes its artifacts. Hydra's own run dir (names its overrides) is the default.
+run_dir: ${hydra:runtime.output_dir}
+
+hydra:
+  job:
+    chdir: false
+  run:
+    dir: runs/${stage.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}

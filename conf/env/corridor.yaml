@@ -1,0 +1,109 @@
+# Simulator configuration: every field of dugmr.sim.config.EnvConfig, with its default.
+# Each value is validated on load (a wrong name or range fails with the field's name); the docstrings in
+# src/dugmr/sim/config.py and docs/simulator.md give the source of each constant (paper or our choice).
+# tests/test_conf.py keeps this file equal to the dataclass defaults.
+dt: 0.1
+goal_tolerance: 0.25
+collision_distance: 0.19
+max_steps: 600
+world_file: null
+backend: auto
+robot:
+  radius: 0.089
+  v_max: 0.22
+  w_max: 2.84
+  acc_v: 0.6
+  acc_w: 7.5
+lidar:
+  num_beams: 360
+  range_min: 0.16
+  range_max: 8.0
+  noise_std:
+  - 0.005
+  - 0.02
+  dropout:
+  - 0.0
+  - 0.03
+pedestrians:
+  count:
+  - 3
+  - 5
+  max_count: 5
+  radius:
+  - 0.2
+  - 0.28
+  speed:
+  - 0.3
+  - 0.9
+  tau: 0.5
+  agent_strength: 2.0
+  agent_range: 0.3
+  anisotropy: 0.35
+  robot_strength: 2.0
+  wall_strength: 4.0
+  wall_range: 0.15
+  max_speed_factor: 1.3
+  waypoint_tolerance: 0.4
+  wait_time:
+  - 0.0
+  - 2.0
+  lateral_offset: 0.35
+world:
+  kinds:
+  - straight
+  - L
+  - T
+  kind_probs:
+  - 1.0
+  - 1.0
+  - 1.0
+  width:
+  - 1.6
+  - 3.0
+  arm_length:
+  - 4.0
+  - 8.0
+  obstacles:
+  - 1
+  - 4
+  max_obstacles: 4
+  obstacle_size:
+  - 0.15
+  - 0.4
+  box_prob: 0.5
+  min_gap: 0.7
+  end_margin: 0.6
+  route_length:
+  - 3.0
+  - 10.0
+  start_clearance: 1.2
+  start_yaw_noise: 1.0471975511965976
+  lateral_jitter: 0.2
+planner:
+  resolution: 0.2
+  size:
+  - 96
+  - 96
+  blocked_distance: 0.3
+  clearance_cost: 2.0
+  clearance_scale: 0.4
+  lookahead: 1.5
+reward:
+  progress: 4.0
+  goal: 60.0
+  collision: -100.0
+  timeout: -40.0
+  near: -0.125
+  near_range: 1.2
+  near_anchor: 0.101
+  close: -0.1
+  close_speed: 0.22
+  reg_const: -0.04
+  reg_turn: -0.1
+  reg_turn_free: 1.2
+  reg_slow: -0.02
+  reg_slow_speed: 0.05
+  reg_dv: -0.05
+  reg_dv_scale: 0.6
+  reg_dw: -0.05
+  reg_dw_scale: 7.5

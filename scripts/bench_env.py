@@ -1,0 +1,46 @@
+"""Env speed benchmark: env-steps/s and peak memory for B in {1, 16, 64, 256}, beside the VMAS peer.
+
+    python scripts/bench_env.py                  # table to stdout
+    python scripts/bench_env.py --json out.json  # and the rows as JSON
+    python scripts/bench_env.py --no-vmas --batch 64
+
+Random actions, ``step_and_maybe_reset`` (what TorchRL collectors call), no observation transform. Each row
+runs in its own process. VMAS runs when the ``bench`` extra is installed (``pip install -e '.[bench]'``).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from dugmr.benchmarking import env_speed
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64, 256])
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--torch-threads", type=int, default=1, help="torch intra-op threads (numba uses all cores)")
+    ap.add_argument("--world", choices=["default", "bench"], default="bench",
+                    help="bench: corridors with ~50 segments, the content of the VMAS scene")
+    ap.add_argument("--no-vmas", action="store_true")
+    ap.add_argument("--json", type=str, default=None)
+    args = ap.parse_args()
+
+    rows = []
+    for b in args.batch:
+        rows.append(env_speed.run_isolated("dugmr", num_envs=b, steps=args.steps, torch_threads=args.torch_threads,
+                                           world=args.world))
+        if not args.no_vmas:
+            try:
+                rows.append(env_speed.run_isolated("vmas", num_envs=b, steps=max(50, args.steps // 3)))
+            except RuntimeError as e:
+                print(f"VMAS skipped: {str(e).strip().splitlines()[-1]}")
+                args.no_vmas = True
+    print(env_speed.table(rows))
+    print(env_speed.machine())
+    if args.json:
+        env_speed.dump(rows, args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""Env-steps per second and peak memory of ``NavEnv`` with random actions (and the VMAS peer).
+
+Each measurement runs in a fresh subprocess so that peak RSS (``ru_maxrss``) belongs to that batch size alone.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import resource
+import subprocess
+import sys
+import time
+from typing import Any
+
+import torch
+
+
+def measure_dugmr(num_envs: int, steps: int = 300, warmup: int = 30, seed: int = 0, torch_threads: int = 1,
+                  world: str = "default") -> dict[str, Any]:
+    """Time ``steps`` batched steps (``step_and_maybe_reset`` with random actions) after ``warmup``."""
+    torch.set_num_threads(torch_threads)
+    from dugmr import make_env
+
+    overrides: dict[str, Any] = {}
+    if world == "bench":  # ~50 wall segments like the VMAS peer scene: up to 10 boxes
+        overrides = {"world": {"obstacles": (8, 10), "max_obstacles": 10, "width": (2.6, 3.0)}}
+    env = make_env(num_envs=num_envs, seed=seed, config=overrides)
+    td = env.reset()
+    segs = float(env.world_state()["seg_mask"].sum(-1).float().mean())
+    for _ in range(warmup):
+        td = env.rand_action(td)
+        _, td = env.step_and_maybe_reset(td)
+    resets = 0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        td = env.rand_action(td)
+        out, td = env.step_and_maybe_reset(td)
+        resets += int(out["next", "done"].sum())
+    elapsed = time.perf_counter() - t0
+    return {
+        "sim": "dugmr",
+        "num_envs": num_envs,
+        "env_steps_per_s": num_envs * steps / elapsed,
+        "ms_per_batched_step": 1000 * elapsed / steps,
+        "episodes_ended": resets,
+        "mean_segments": segs,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
+def measure_vmas(num_envs: int, steps: int = 200, warmup: int = 20) -> dict[str, Any]:
+    from dugmr.benchmarking.vmas_peer import run_vmas
+
+    out = run_vmas(num_envs=num_envs, steps=steps, warmup=warmup)
+    return {
+        "sim": "vmas",
+        "num_envs": num_envs,
+        "env_steps_per_s": out["env_steps_per_s"],
+        "ms_per_batched_step": 1000.0 / out["batched_steps_per_s"],
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "vmas_version": out.get("vmas_version"),
+    }
+
+
+def run_isolated(kind: str, **kwargs: Any) -> dict[str, Any]:
+    """Run one measurement in a subprocess and return its JSON result."""
+    code = (
+        "import json,sys; from dugmr.benchmarking import env_speed as m; "
+        f"print('RESULT'+json.dumps(m.measure_{kind}(**json.loads(sys.argv[1]))))"
+    )
+    proc = subprocess.run([sys.executable, "-c", code, json.dumps(kwargs)], capture_output=True, text=True)
+    for line in proc.stdout.splitlines():
+        if line.startswith("RESULT"):
+            return json.loads(line[6:])
+    raise RuntimeError(f"{kind} benchmark failed:\n{proc.stderr[-2000:]}")
+
+
+def machine() -> dict[str, Any]:
+    import os
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "date": time.strftime("%Y-%m-%d"),
+    }
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """Markdown table of the measurements, with the dugmr / VMAS ratio where both exist."""
+    vm = {r["num_envs"]: r["env_steps_per_s"] for r in rows if r["sim"] == "vmas"}
+    lines = [
+        "| sim | B | env-steps/s | ms / batched step | peak RSS (MB) | x VMAS |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        ratio = ""
+        if r["sim"] != "vmas" and r["num_envs"] in vm:
+            ratio = f"{r['env_steps_per_s'] / vm[r['num_envs']]:.1f}"
+        lines.append(
+            f"| {r['sim']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['ms_per_batched_step']:.2f} | "
+            f"{r['peak_rss_mb']:.0f} | {ratio} |"
+        )
+    return "\n".join(lines)
+
+
+def dump(rows: list[dict[str, Any]], path: str) -> None:
+    with open(path, "w") as f:
+        json.dump({"machine": machine(), "rows": rows}, f, indent=2)

@@ -1,0 +1,325 @@
+"""Typed, validated configuration of the simulator.
+
+Every constant the simulator uses lives here, with the paper section it comes from or the reason it was
+chosen where the paper leaves it open (see ``docs/simulator.md``). The Hydra group ``conf/env/`` mirrors
+these dataclasses field by field; :func:`from_dict` builds them from a plain mapping, rejecting unknown
+fields and out-of-range values with a message that names the field and the allowed range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of its allowed range."""
+
+
+def check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    """Raise :class:`ConfigError` naming ``name`` when ``value`` is outside ``[lo, hi]`` (or ``(lo, hi]``)."""
+    bad = not math.isfinite(value) or value > hi or (value <= lo if lo_open else value < lo)
+    if bad:
+        left = "(" if lo_open else "["
+        raise ConfigError(f"{name}={value!r} is outside the allowed range {left}{lo}, {hi}]")
+
+
+def check_interval(name: str, pair: tuple[float, float] | list[float], lo: float, hi: float) -> None:
+    """Check a ``[low, high]`` sampling interval: two values inside ``[lo, hi]`` with low <= high."""
+    if len(pair) != 2:
+        raise ConfigError(f"{name} must be a [low, high] pair, got {pair!r}")
+    check_range(f"{name}[0]", float(pair[0]), lo, hi)
+    check_range(f"{name}[1]", float(pair[1]), lo, hi)
+    if pair[0] > pair[1]:
+        raise ConfigError(f"{name}={list(pair)!r}: low must not exceed high")
+
+
+@dataclass
+class RobotConfig:
+    """TurtleBot3 Burger footprint and command limits (paper, Nominal Policy and Experimental Setup)."""
+
+    radius: float = 0.089  # m, TurtleBot3 Burger footprint
+    v_max: float = 0.22  # m/s, a_v in [-1, 1] maps linearly to [0, v_max]
+    w_max: float = 2.84  # rad/s, a_w in [-1, 1] maps linearly to [-w_max, w_max]
+    # Rate limits of the executed command. The paper gives none; we take the normalisers of its
+    # regularisation term (Eq. nominal-regularization: |dv|/(0.60 dt), |dw|/(7.50 dt)) so that one
+    # step of the largest feasible change costs exactly the term's weight.
+    acc_v: float = 0.60  # m/s^2
+    acc_w: float = 7.50  # rad/s^2
+
+    def validate(self) -> None:
+        check_range("robot.radius", self.radius, 0.0, 1.0, lo_open=True)
+        check_range("robot.v_max", self.v_max, 0.0, 5.0, lo_open=True)
+        check_range("robot.w_max", self.w_max, 0.0, 10.0, lo_open=True)
+        check_range("robot.acc_v", self.acc_v, 0.0, 100.0, lo_open=True)
+        check_range("robot.acc_w", self.acc_w, 0.0, 1000.0, lo_open=True)
+
+
+@dataclass
+class LidarConfig:
+    """360-degree LiDAR modelled on the LDS-02 of the TurtleBot3 (0.16-8 m).
+
+    Beam ``i`` points at angle ``i * 2 pi / num_beams`` in the robot frame (0 = forward, counter-clockwise).
+    A beam whose true range is beyond ``range_max`` or below ``range_min``, or that is dropped, is invalid
+    and reads ``+inf``. Noise std and dropout probability are sampled per episode from the intervals.
+    """
+
+    num_beams: int = 360
+    range_min: float = 0.16  # m
+    range_max: float = 8.0  # m
+    noise_std: tuple[float, float] = (0.005, 0.02)  # m, Gaussian range noise, sampled per episode
+    dropout: tuple[float, float] = (0.0, 0.03)  # probability a valid beam returns nothing, per episode
+
+    def validate(self) -> None:
+        if not 8 <= self.num_beams <= 4096:
+            raise ConfigError(f"lidar.num_beams={self.num_beams} is outside the allowed range [8, 4096]")
+        check_range("lidar.range_min", self.range_min, 0.0, 10.0)
+        check_range("lidar.range_max", self.range_max, self.range_min, 100.0, lo_open=True)
+        check_interval("lidar.noise_std", self.noise_std, 0.0, 1.0)
+        check_interval("lidar.dropout", self.dropout, 0.0, 0.99)
+
+
+@dataclass
+class PedestrianConfig:
+    """Social-force pedestrians (Helbing and Molnar 1995, exponential repulsion of Helbing et al. 2000).
+
+    Accelerations in m/s^2: relaxation to the preferred velocity with time ``tau``, repulsion from other
+    pedestrians, the robot, walls and static circles ``A * exp((r_sum - d) / B)`` with the anisotropic
+    weight ``lambda + (1 - lambda)(1 + cos phi) / 2`` for agents (no weight for walls). Walls are also a hard
+    constraint: a pedestrian is pushed back to its radius after each step, which cannot tunnel because
+    ``max_speed * dt`` is kept below the smallest radius.
+    """
+
+    count: tuple[int, int] = (3, 5)  # pedestrians per world, inclusive (paper: three to five)
+    max_count: int = 5  # padded slots per environment
+    radius: tuple[float, float] = (0.20, 0.28)  # m, body radius
+    speed: tuple[float, float] = (0.30, 0.90)  # m/s, preferred speed, sampled per pedestrian
+    tau: float = 0.5  # s, relaxation time
+    agent_strength: float = 2.0  # m/s^2, A for pedestrians and the robot
+    agent_range: float = 0.3  # m, B for pedestrians and the robot
+    anisotropy: float = 0.35  # lambda, weight of interactions behind the pedestrian
+    robot_strength: float = 2.0  # m/s^2, how strongly pedestrians avoid the robot (0 = ignore it)
+    wall_strength: float = 4.0  # m/s^2
+    wall_range: float = 0.15  # m
+    max_speed_factor: float = 1.3  # speed is capped at factor * preferred speed
+    waypoint_tolerance: float = 0.4  # m, a waypoint counts as reached within this distance
+    wait_time: tuple[float, float] = (0.0, 2.0)  # s, pause at the ends of a route before turning back
+    lateral_offset: float = 0.35  # fraction of the half-free-width a route is offset from the centreline
+
+    def validate(self, dt: float) -> None:
+        lo, hi = self.count
+        if not (0 <= lo <= hi <= self.max_count):
+            raise ConfigError(
+                f"pedestrians.count={list(self.count)!r} must satisfy 0 <= low <= high <= "
+                f"pedestrians.max_count={self.max_count}"
+            )
+        check_interval("pedestrians.radius", self.radius, 0.05, 1.0)
+        check_interval("pedestrians.speed", self.speed, 0.0, 3.0)
+        check_range("pedestrians.tau", self.tau, 0.0, 10.0, lo_open=True)
+        check_range("pedestrians.agent_strength", self.agent_strength, 0.0, 100.0)
+        check_range("pedestrians.agent_range", self.agent_range, 0.0, 10.0, lo_open=True)
+        check_range("pedestrians.anisotropy", self.anisotropy, 0.0, 1.0)
+        check_range("pedestrians.robot_strength", self.robot_strength, 0.0, 100.0)
+        check_range("pedestrians.wall_strength", self.wall_strength, 0.0, 100.0)
+        check_range("pedestrians.wall_range", self.wall_range, 0.0, 10.0, lo_open=True)
+        check_range("pedestrians.max_speed_factor", self.max_speed_factor, 1.0, 5.0)
+        check_range("pedestrians.waypoint_tolerance", self.waypoint_tolerance, 0.01, 5.0)
+        check_interval("pedestrians.wait_time", self.wait_time, 0.0, 600.0)
+        check_range("pedestrians.lateral_offset", self.lateral_offset, 0.0, 1.0)
+        step = self.speed[1] * self.max_speed_factor * dt
+        if self.max_count and step >= self.radius[0]:
+            raise ConfigError(
+                f"pedestrians: max step {step:.3f} m (speed[1] * max_speed_factor * dt) must stay below "
+                f"radius[0]={self.radius[0]} m so that no pedestrian can tunnel through a wall"
+            )
+
+
+@dataclass
+class ProceduralWorldConfig:
+    """Procedural straight, L and T corridors (paper, Experimental Setup; widths and lengths are our choice).
+
+    A world is a junction square at the origin with two (straight, L) or three (T) arms of one width.
+    Boxes and circles stand against a wall, one per slot along an arm, so at least ``min_gap`` of free width
+    always remains: obstacles never block the route. The robot starts on one arm and the goal lies on
+    another, ``route_length`` apart along the centreline.
+    """
+
+    kinds: tuple[str, ...] = ("straight", "L", "T")
+    kind_probs: tuple[float, ...] = (1.0, 1.0, 1.0)  # relative sampling weights of ``kinds``
+    width: tuple[float, float] = (1.6, 3.0)  # m, corridor width
+    arm_length: tuple[float, float] = (4.0, 8.0)  # m, from the junction centre to the arm's end wall
+    obstacles: tuple[int, int] = (1, 4)  # static obstacles per world, inclusive
+    max_obstacles: int = 4  # padded slots
+    obstacle_size: tuple[float, float] = (0.15, 0.40)  # m, half-extent of a box or radius of a circle
+    box_prob: float = 0.5  # probability an obstacle is a box (else a circle)
+    min_gap: float = 0.70  # m, free width an obstacle always leaves
+    end_margin: float = 0.6  # m, start, goal and obstacles keep this far from an arm's end wall
+    route_length: tuple[float, float] = (3.0, 10.0)  # m, start-goal distance along the centreline
+    start_clearance: float = 1.2  # m, no obstacle or pedestrian starts closer to the robot or goal
+    start_yaw_noise: float = math.pi / 3  # rad, initial heading = route direction + U(-x, x)
+    lateral_jitter: float = 0.2  # fraction of the half-free-width start and goal are offset laterally
+
+    def validate(self) -> None:
+        allowed = {"straight", "L", "T"}
+        if not self.kinds or any(k not in allowed for k in self.kinds):
+            raise ConfigError(f"world.kinds={list(self.kinds)!r}: each must be one of {sorted(allowed)}")
+        if len(self.kind_probs) != len(self.kinds) or any(p < 0 for p in self.kind_probs):
+            raise ConfigError("world.kind_probs must give one non-negative weight per entry of world.kinds")
+        if sum(self.kind_probs) <= 0:
+            raise ConfigError("world.kind_probs must not all be zero")
+        check_interval("world.width", self.width, 0.5, 20.0)
+        check_interval("world.arm_length", self.arm_length, 1.0, 100.0)
+        lo, hi = self.obstacles
+        if not (0 <= lo <= hi <= self.max_obstacles):
+            raise ConfigError(
+                f"world.obstacles={list(self.obstacles)!r} must satisfy 0 <= low <= high <= "
+                f"world.max_obstacles={self.max_obstacles}"
+            )
+        check_interval("world.obstacle_size", self.obstacle_size, 0.02, 5.0)
+        check_range("world.box_prob", self.box_prob, 0.0, 1.0)
+        check_range("world.min_gap", self.min_gap, 0.3, 20.0)
+        check_range("world.end_margin", self.end_margin, 0.2, 10.0)
+        check_interval("world.route_length", self.route_length, 0.5, 200.0)
+        check_range("world.start_clearance", self.start_clearance, 0.0, 10.0)
+        check_range("world.start_yaw_noise", self.start_yaw_noise, 0.0, math.pi)
+        check_range("world.lateral_jitter", self.lateral_jitter, 0.0, 1.0)
+        if self.width[0] - 2 * self.obstacle_size[1] < self.min_gap:
+            raise ConfigError(
+                f"world.width[0]={self.width[0]} leaves less than world.min_gap={self.min_gap} beside an "
+                f"obstacle of size {self.obstacle_size[1]}: widen the corridor or shrink the obstacles"
+            )
+        if self.route_length[0] > 2 * (self.arm_length[0] - self.end_margin):
+            raise ConfigError(
+                f"world.route_length[0]={self.route_length[0]} cannot fit in two arms of length "
+                f"world.arm_length[0]={self.arm_length[0]} (minus end_margin)"
+            )
+
+
+@dataclass
+class PlannerConfig:
+    """Global path over the static geometry: shortest path on an 8-connected grid (Dijkstra), with a
+    clearance cost so the path keeps to the middle of corridors; the local goal looks ahead along it.
+    """
+
+    resolution: float = 0.2  # m per planner cell
+    size: tuple[int, int] = (96, 96)  # cells (rows, cols); worlds must fit in size * resolution
+    blocked_distance: float = 0.30  # m, cells closer than this to geometry are blocked (> collision distance 0.19)
+    clearance_cost: float = 2.0  # extra cost per metre next to geometry, decaying with ``clearance_scale``
+    clearance_scale: float = 0.4  # m
+    lookahead: float = 1.5  # m, distance of the local goal along the path
+
+    def validate(self) -> None:
+        check_range("planner.resolution", self.resolution, 0.02, 2.0)
+        if len(self.size) != 2 or min(self.size) < 8 or max(self.size) > 2048:
+            raise ConfigError(f"planner.size={list(self.size)!r}: two integers in [8, 2048]")
+        check_range("planner.blocked_distance", self.blocked_distance, 0.0, 5.0)
+        check_range("planner.clearance_cost", self.clearance_cost, 0.0, 100.0)
+        check_range("planner.clearance_scale", self.clearance_scale, 0.0, 10.0, lo_open=True)
+        check_range("planner.lookahead", self.lookahead, self.resolution, 50.0)
+        if self.blocked_distance < 0.71 * self.resolution:
+            raise ConfigError(
+                f"planner.blocked_distance={self.blocked_distance} must be >= 0.71 * planner.resolution "
+                f"({0.71 * self.resolution:.3f}) so that no diagonal move hops across a wall"
+            )
+
+
+@dataclass
+class RewardConfig:
+    """Nominal reward constants (paper Eqs. nominal-progress-reward ... nominal-regularization)."""
+
+    progress: float = 4.0
+    goal: float = 60.0
+    collision: float = -100.0
+    timeout: float = -40.0
+    near: float = -0.125
+    near_range: float = 1.2  # m
+    near_anchor: float = 0.101  # m, reward-shaping anchor (0.19 - 0.089)
+    close: float = -0.1
+    close_speed: float = 0.22  # m/s, normaliser of the clearance decrease per step
+    reg_const: float = -0.04
+    reg_turn: float = -0.1
+    reg_turn_free: float = 1.2  # rad/s
+    reg_slow: float = -0.02
+    reg_slow_speed: float = 0.05  # m/s
+    reg_dv: float = -0.05
+    reg_dv_scale: float = 0.60  # m/s^2
+    reg_dw: float = -0.05
+    reg_dw_scale: float = 7.50  # rad/s^2
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v):
+                raise ConfigError(f"reward.{f.name}={v!r} must be finite")
+        for name in ("near_range", "close_speed", "reg_dv_scale", "reg_dw_scale"):
+            check_range(f"reward.{name}", getattr(self, name), 0.0, 1e6, lo_open=True)
+        if self.near_range <= self.near_anchor:
+            raise ConfigError("reward.near_range must exceed reward.near_anchor")
+
+
+@dataclass
+class EnvConfig:
+    """Everything :class:`dugmr.sim.env.NavEnv` needs."""
+
+    dt: float = 0.1  # s, control step (paper: 10 Hz)
+    goal_tolerance: float = 0.25  # m, success radius (paper)
+    collision_distance: float = 0.19  # m, robot centre to nearest surface (paper)
+    max_steps: int = 600  # training timeout (60 s); the paper gives none for training, 200 s for the benchmark
+    world_file: str | None = None  # a YAML world (see docs/worlds.md); None = procedural corridors
+    # Compiled CPU kernels (ray casting, planner, pedestrian-wall forces): "auto" = numba on CPU when
+    # installed; "torch" = the pure-torch reference (any device).
+    backend: Literal["auto", "torch", "numba"] = "auto"
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    pedestrians: PedestrianConfig = field(default_factory=PedestrianConfig)
+    world: ProceduralWorldConfig = field(default_factory=ProceduralWorldConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        check_range("env.dt", self.dt, 0.0, 1.0, lo_open=True)
+        check_range("env.goal_tolerance", self.goal_tolerance, 0.0, 10.0, lo_open=True)
+        check_range("env.collision_distance", self.collision_distance, self.robot.radius, 10.0)
+        if not 1 <= self.max_steps <= 10_000_000:
+            raise ConfigError(f"env.max_steps={self.max_steps} is outside the allowed range [1, 10000000]")
+        if self.backend not in ("auto", "torch", "numba"):
+            raise ConfigError(f"env.backend={self.backend!r} must be one of auto, torch, numba")
+        self.robot.validate()
+        self.lidar.validate()
+        self.pedestrians.validate(self.dt)
+        self.world.validate()
+        self.planner.validate()
+        self.reward.validate()
+
+
+def from_dict(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
+    """Build dataclass ``cls`` from a mapping, recursing into nested dataclasses.
+
+    Unknown keys raise :class:`ConfigError` naming the key and the allowed ones, so a typo in a Hydra
+    override never silently falls back to a default. Lists become tuples where the field is a tuple.
+    """
+    data = dict(data or {})
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = prefix or cls.__name__
+        raise ConfigError(f"unknown field(s) {unknown} in {where}; allowed: {sorted(fields)}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        f = fields[name]
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default) and not isinstance(default, type):
+            kwargs[name] = from_dict(type(default), value, prefix=f"{prefix}{name}.")
+        elif isinstance(default, tuple) and isinstance(value, (list, tuple)):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)

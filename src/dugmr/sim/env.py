@@ -1,0 +1,324 @@
+"""``NavEnv``: the batched navigation environment as a TorchRL ``EnvBase``.
+
+One instance simulates ``num_envs`` worlds at once; every step is tensor code over the batch (no Python loop
+over environments). Keys written (B = ``num_envs``; see ``docs/architecture.md``)::
+
+    scan          [B, R]  float32  ranges in m, +inf where the beam is invalid (no return or dropped)
+    odom          [B, 5]  float32  x, y, yaw, v, w in the odometry (world) frame
+    local_goal    [B, 2]  float32  look-ahead point of the global path, robot frame (x forward, y left)
+    final_goal    [B, 2]  float32  the task's goal, robot frame
+    prev_command  [B, 2]  float32  executed (v, w) of the last step
+    clearance     [B, 1]  float32  distance from the robot surface to the nearest obstacle or pedestrian
+    success, collision, timeout [B, 1] bool
+    reward_terms  one [B, 1] entry per term of Eq. nominal-total-reward
+    truth         ped_pos [B, P, 2], ped_vel [B, P, 2], ped_radius [B, P], ped_mask [B, P], robot_pose [B, 3]
+
+``truth`` is for metrics and tests only: no observation transform or policy may read it (tests check that
+the observation transforms never touch it).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from dugmr import rewards
+from dugmr.sim import geometry
+from dugmr.sim.config import EnvConfig
+from dugmr.sim.pedestrians import step_pedestrians
+from dugmr.sim.planner import Planner
+from dugmr.sim.robot import action_to_command, integrate, rate_limit
+from dugmr.sim.worlds import make_generator
+
+# Dynamic state kept per environment besides the world tensors.
+_DYNAMIC = ("pose", "command", "ped_pos", "ped_vel", "ped_wp", "ped_dir", "ped_timer", "steps", "noise_std",
+            "dropout", "local_goal_w", "clearance")
+_OBS_KEYS = ("scan", "odom", "local_goal", "final_goal", "prev_command", "clearance")
+
+
+class NavEnv(EnvBase):
+    """Batched local-navigation env with the TurtleBot3 footprint, LiDAR and the paper's nominal reward.
+
+    Args:
+        cfg: simulator configuration (validated).
+        num_envs: batch size B.
+        device: torch device for all tensors (the numba kernels run on CPU only).
+        seed: seed of the env's ``torch.Generator`` (worlds, noise, dropouts).
+
+    Examples:
+        >>> env = NavEnv(EnvConfig(), num_envs=4, seed=0)
+        >>> td = env.rollout(10)
+        >>> td["next", "scan"].shape
+        torch.Size([4, 10, 360])
+    """
+
+    batch_locked = True
+
+    def __init__(self, cfg: EnvConfig | None = None, num_envs: int = 1, device: Any = "cpu", seed: int | None = 0):
+        if num_envs < 1:
+            raise ValueError(f"num_envs={num_envs} must be >= 1")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.cfg = cfg or EnvConfig()
+        self.num_envs = num_envs
+        self.generator = make_generator(self.cfg)
+        self.planner = Planner(self.cfg.planner, device=self.device, backend=self.cfg.backend)
+        self._rng = torch.Generator()
+        self._beam_rel = torch.arange(self.cfg.lidar.num_beams, device=self.device) * (
+            2 * torch.pi / self.cfg.lidar.num_beams
+        )
+        self._state: dict[str, torch.Tensor] = {}
+        self._obs: dict[str, torch.Tensor] = {}
+        self._make_spec()
+        self._set_seed(seed)
+
+    # --- specs --------------------------------------------------------------------------------------
+
+    def _make_spec(self) -> None:
+        b, r = self.num_envs, self.cfg.lidar.num_beams
+        p = self.generator.num_pedestrians
+        shape = (b,)
+        f32 = torch.float32
+        self.observation_spec = Composite(
+            scan=Unbounded(shape=(b, r), dtype=f32),
+            odom=Unbounded(shape=(b, 5), dtype=f32),
+            local_goal=Unbounded(shape=(b, 2), dtype=f32),
+            final_goal=Unbounded(shape=(b, 2), dtype=f32),
+            prev_command=Unbounded(shape=(b, 2), dtype=f32),
+            clearance=Unbounded(shape=(b, 1), dtype=f32),
+            success=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            collision=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            timeout=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            reward_terms=Composite(
+                {name: Unbounded(shape=(b, 1), dtype=f32) for name in rewards.NOMINAL_TERMS}, shape=shape
+            ),
+            truth=Composite(
+                ped_pos=Unbounded(shape=(b, p, 2), dtype=f32),
+                ped_vel=Unbounded(shape=(b, p, 2), dtype=f32),
+                ped_radius=Unbounded(shape=(b, p), dtype=f32),
+                ped_mask=Categorical(2, shape=(b, p), dtype=torch.bool),
+                robot_pose=Unbounded(shape=(b, 3), dtype=f32),
+                shape=shape,
+            ),
+            shape=shape,
+        )
+        self.action_spec = Bounded(low=-1.0, high=1.0, shape=(b, 2), dtype=f32)
+        self.reward_spec = Unbounded(shape=(b, 1), dtype=f32)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            terminated=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            truncated=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            shape=shape,
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self._rng.manual_seed(int(seed))
+
+    # --- reset --------------------------------------------------------------------------------------
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        b = self.num_envs
+        mask = None
+        task_id = None
+        if tensordict is not None:
+            if "_reset" in tensordict.keys():
+                mask = tensordict.get("_reset").reshape(b)
+            if "task_id" in tensordict.keys():
+                task_id = tensordict.get("task_id").reshape(b)
+        if mask is None or not self._state:
+            mask = torch.ones(b, dtype=torch.bool, device=self.device)
+        idx = mask.nonzero().flatten()
+        k = int(idx.numel())
+        if k:
+            new = self._new_episodes(k, None if task_id is None else task_id[idx].cpu())
+            if not self._state:
+                self._state = {key: val.clone() for key, val in new.items()}
+            else:
+                for key, val in new.items():
+                    # Out of place: tensors of the last step's output may alias the state.
+                    t = self._state[key].clone()
+                    t[idx] = val
+                    self._state[key] = t
+            self._observe(idx)
+        return self._output(reset=True)
+
+    def _new_episodes(self, k: int, task_id: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """World tensors and initial dynamic state for ``k`` new episodes."""
+        world = self.generator.sample(k, self._rng, task_id=task_id)
+        s = {key: world.get(key).to(self.device) for key in world.keys()}
+        s.update(self.planner.build(s))
+        p = s["ped_mask"].shape[1]
+        s["pose"] = s["start"].clone()
+        s["command"] = torch.zeros(k, 2, device=self.device)
+        s["ped_pos"] = s["ped_start"].clone()
+        s["ped_vel"] = torch.zeros(k, p, 2, device=self.device)
+        s["ped_wp"] = s["ped_start_wp"].clone()
+        s["ped_dir"] = torch.ones(k, p, dtype=torch.long, device=self.device)
+        s["ped_timer"] = torch.zeros(k, p, device=self.device)
+        s["steps"] = torch.zeros(k, dtype=torch.long, device=self.device)
+        lid = self.cfg.lidar
+        u = torch.rand(k, 2, generator=self._rng).to(self.device)
+        s["noise_std"] = lid.noise_std[0] + (lid.noise_std[1] - lid.noise_std[0]) * u[:, 0]
+        s["dropout"] = lid.dropout[0] + (lid.dropout[1] - lid.dropout[0]) * u[:, 1]
+        s["local_goal_w"] = self.planner.local_goal(s["pose"][:, :2], s)
+        s["clearance"] = self._clearance(s["pose"][:, :2], s)
+        for key in ("success", "collision", "timeout"):
+            s[key] = torch.zeros(k, dtype=torch.bool, device=self.device)
+        for name in rewards.NOMINAL_TERMS:
+            s["r_" + name] = torch.zeros(k, device=self.device)
+        return s
+
+    # --- step ---------------------------------------------------------------------------------------
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        s, cfg = self._state, self.cfg
+        dt = cfg.dt
+        action = tensordict.get("action").to(self.device)
+        requested = action_to_command(action, cfg.robot)
+        previous = s["command"]
+        command = rate_limit(requested, previous, cfg.robot, dt)
+        pose_before = s["pose"]
+        lg = s["local_goal_w"]
+        d_before = torch.linalg.vector_norm(pose_before[:, :2] - lg, dim=-1)
+        c_before = s["clearance"]
+
+        # Pedestrians react to the robot's current position; then both bodies move.
+        step_pedestrians(s, pose_before[:, :2], cfg.robot.radius, cfg.pedestrians, dt, cfg.backend)
+        pose = integrate(pose_before, command, dt)
+        s["pose"], s["command"] = pose, command
+        s["steps"] = s["steps"] + 1
+
+        xy = pose[:, :2]
+        clearance = self._clearance(xy, s)
+        d_after = torch.linalg.vector_norm(xy - lg, dim=-1)
+        collided = clearance + cfg.robot.radius <= cfg.collision_distance
+        reached = (torch.linalg.vector_norm(xy - s["goal"], dim=-1) <= cfg.goal_tolerance) & ~collided
+        timed_out = (s["steps"] >= cfg.max_steps) & ~collided & ~reached
+        rc = cfg.reward
+        s["r_progress"] = rewards.progress(d_before, d_after, rc)
+        s["r_goal"] = rewards.goal(reached, rc)
+        s["r_collision"] = rewards.collision(collided, rc)
+        s["r_timeout"] = rewards.timeout(timed_out, rc)
+        s["r_near"] = rewards.near(clearance, rc)
+        s["r_close"] = rewards.close(c_before, clearance, dt, rc)
+        s["r_reg"] = rewards.regularization(command, previous, dt, rc)
+        s["clearance"] = clearance
+        s["success"], s["collision"], s["timeout"] = reached, collided, timed_out
+        s["local_goal_w"] = self.planner.local_goal(xy, s)
+        self._observe(None)
+        return self._output(reset=False)
+
+    # --- sensing ------------------------------------------------------------------------------------
+
+    def _clearance(self, xy: torch.Tensor, s: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Robot-surface clearance [B]: min distance from the centre to any surface, minus the radius."""
+        pts = xy[:, None, :]
+        d = geometry.distance_to_segments(pts, s["segments"], s["seg_mask"]).amin(dim=-1)[:, 0]
+        if s["circles"].shape[1] > 0:
+            d = torch.minimum(d, geometry.distance_to_circles(pts, s["circles"], s["circ_mask"]).amin(-1)[:, 0])
+        if s["ped_pos"].shape[1] > 0:
+            dp = torch.linalg.vector_norm(s["ped_pos"] - xy[:, None, :], dim=-1) - s["ped_radius"]
+            dp = torch.where(s["ped_mask"], dp, torch.full_like(dp, float("inf")))
+            d = torch.minimum(d, dp.amin(dim=-1))
+        return d - self.cfg.robot.radius
+
+    def _scan(self, idx: torch.Tensor | None) -> torch.Tensor:
+        """Noisy LiDAR scan for the environments ``idx`` (all when None)."""
+        s, lid = self._state, self.cfg.lidar
+
+        def sel(t: torch.Tensor) -> torch.Tensor:
+            return t if idx is None else t[idx]
+
+        pose = sel(s["pose"])
+        ped_circles = torch.cat([sel(s["ped_pos"]), sel(s["ped_radius"])[..., None]], dim=-1)
+        circles = torch.cat([sel(s["circles"]), ped_circles], dim=1)
+        circ_mask = torch.cat([sel(s["circ_mask"]), sel(s["ped_mask"])], dim=1)
+        ranges = geometry.raycast(
+            pose[:, :2], pose[:, 2], lid.num_beams, sel(s["segments"]), sel(s["seg_mask"]), circles, circ_mask,
+            lid.range_max, backend=self.cfg.backend,
+        ).to(self.device)
+        k = ranges.shape[0]
+        noise = torch.randn(k, lid.num_beams, generator=self._rng).to(self.device) * sel(s["noise_std"])[:, None]
+        drop = torch.rand(k, lid.num_beams, generator=self._rng).to(self.device) < sel(s["dropout"])[:, None]
+        noisy = ranges + noise
+        invalid = drop | ~torch.isfinite(ranges) | (noisy < lid.range_min) | (noisy > lid.range_max)
+        return torch.where(invalid, torch.full_like(noisy, float("inf")), noisy)
+
+    def _observe(self, idx: torch.Tensor | None) -> None:
+        """Refresh the cached observation of environments ``idx`` (all when None) from the state."""
+        s = self._state
+        scan = self._scan(idx)
+
+        def sel(t: torch.Tensor) -> torch.Tensor:
+            return t if idx is None else t[idx]
+
+        pose, command = sel(s["pose"]), sel(s["command"])
+        c, sn = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
+
+        def to_robot(p: torch.Tensor) -> torch.Tensor:
+            d = p - pose[:, :2]
+            return torch.stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]], dim=-1)
+
+        obs = {
+            "scan": scan,
+            "odom": torch.cat([pose, command], dim=-1),
+            "local_goal": to_robot(sel(s["local_goal_w"])),
+            "final_goal": to_robot(sel(s["goal"])),
+            "prev_command": command.clone(),
+            "clearance": sel(s["clearance"])[:, None],
+        }
+        if idx is None or not self._obs:
+            self._obs = obs
+        else:
+            for key, val in obs.items():
+                self._obs[key] = self._obs[key].clone()
+                self._obs[key][idx] = val
+
+    def _output(self, reset: bool) -> TensorDictBase:
+        s = self._state
+        b = self.num_envs
+        col = lambda t: t.reshape(b, 1)  # noqa: E731
+        terminated = s["success"] | s["collision"]
+        truncated = s["timeout"]
+        if reset:
+            terminated = torch.zeros_like(terminated)
+            truncated = torch.zeros_like(truncated)
+        reward = sum(s["r_" + name] for name in rewards.NOMINAL_TERMS)
+        out = {
+            **{key: self._obs[key] for key in _OBS_KEYS},
+            "success": col(s["success"] & ~torch.tensor(reset)),
+            "collision": col(s["collision"] & ~torch.tensor(reset)),
+            "timeout": col(s["timeout"] & ~torch.tensor(reset)),
+            "reward_terms": {name: col(s["r_" + name]) for name in rewards.NOMINAL_TERMS},
+            "truth": {
+                "ped_pos": s["ped_pos"],
+                "ped_vel": s["ped_vel"],
+                "ped_radius": s["ped_radius"],
+                "ped_mask": s["ped_mask"],
+                "robot_pose": s["pose"],
+            },
+            "done": col(terminated | truncated),
+            "terminated": col(terminated),
+            "truncated": col(truncated),
+        }
+        if not reset:
+            out["reward"] = col(reward)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    # --- helpers ------------------------------------------------------------------------------------
+
+    def world_state(self) -> dict[str, torch.Tensor]:
+        """The simulator's full state (ground truth: geometry, pedestrians, plan). Metrics, tests, render."""
+        return self._state
+
+    def render(self, index: int = 0, size: int = 480, extent: float | None = None) -> np.ndarray:
+        """RGB array [size, size, 3] of environment ``index`` (see :func:`dugmr.sim.render.render_state`)."""
+        from dugmr.sim.render import render_state
+
+        return render_state(self._state, self._obs, index, self.cfg, size=size, extent=extent)

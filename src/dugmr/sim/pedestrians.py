@@ -1,0 +1,162 @@
+"""Social-force pedestrians, batched over environments (constants in :class:`PedestrianConfig`).
+
+Acceleration of pedestrian i (Helbing and Molnar 1995; exponential form of Helbing, Farkas, Vicsek 2000)::
+
+    a_i = (v0_i e_i - v_i) / tau                                   drive towards the current waypoint
+        + sum_j  A   exp((r_i + r_j - d_ij) / B)   w(phi_ij) n_ij   other pedestrians
+        +        A_r exp((r_i + r_R - d_iR) / B)   w(phi_iR) n_iR   the robot
+        + sum_k  A_w exp((r_i - d_ik) / B_w) n_ik                  walls, box edges, static circles
+
+with ``n`` the unit vector from the other body to i and ``w(phi) = lambda + (1 - lambda)(1 + cos phi)/2``,
+``phi`` the angle between i's heading and the direction to the other body. Speeds are capped at
+``max_speed_factor * v0``; after each step a pedestrian closer than its radius to a wall is pushed back out
+(no tunnelling since the cap keeps a step below the radius). Routes are walked forth and back, with a pause of
+``ped_wait`` seconds at each end.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dugmr.sim import kernels
+from dugmr.sim.config import PedestrianConfig
+from dugmr.sim.geometry import closest_point_on_segments
+
+
+def _anisotropy(heading: torch.Tensor, towards: torch.Tensor, lam: float) -> torch.Tensor:
+    """w(phi) for unit ``heading`` [..., 2] and unit ``towards`` (from i to the other body) [..., 2]."""
+    cos_phi = (heading * towards).sum(-1)
+    return lam + (1 - lam) * (1 + cos_phi) / 2
+
+
+def step_pedestrians(
+    state: dict[str, torch.Tensor],
+    robot_xy: torch.Tensor,  # [B, 2]
+    robot_radius: float,
+    cfg: PedestrianConfig,
+    dt: float,
+    backend: str = "auto",
+) -> None:
+    """Advance pedestrians one step in place. ``state`` holds (shapes [B, P, ...]):
+
+    ``ped_pos``, ``ped_vel``, ``ped_wp`` (int, waypoint index), ``ped_dir`` (+1 / -1), ``ped_timer`` (s of
+    pause left), and the world's ``ped_route``, ``ped_route_len``, ``ped_speed``, ``ped_radius``,
+    ``ped_wait``, ``ped_mask``, ``segments``, ``seg_mask``, ``circles``, ``circ_mask``.
+    """
+    pos, vel = state["ped_pos"], state["ped_vel"]
+    b, p = pos.shape[:2]
+    if p == 0:
+        return
+    mask = state["ped_mask"]
+    radius = state["ped_radius"]
+    route = state["ped_route"]  # [B, P, W, 2]
+    wp = state["ped_wp"]
+    target = route.gather(2, wp[..., None, None].expand(b, p, 1, 2))[:, :, 0]  # [B, P, 2]
+
+    # Waypoint reached: advance along the route, reverse at the ends and pause there.
+    to_t = target - pos
+    dist_t = torch.linalg.vector_norm(to_t, dim=-1)
+    reached = dist_t < cfg.waypoint_tolerance
+    last = state["ped_route_len"] - 1
+    nxt = wp + state["ped_dir"]
+    at_end = reached & ((nxt > last) | (nxt < 0))
+    new_dir = torch.where(at_end, -state["ped_dir"], state["ped_dir"])
+    new_wp = torch.where(reached, (wp + new_dir).clamp(min=0).minimum(last), wp)
+    state["ped_dir"] = new_dir
+    state["ped_wp"] = new_wp
+    state["ped_timer"] = torch.where(at_end, state["ped_wait"], (state["ped_timer"] - dt).clamp(min=0.0))
+    target = route.gather(2, new_wp[..., None, None].expand(b, p, 1, 2))[:, :, 0]
+    to_t = target - pos
+    e = to_t / torch.linalg.vector_norm(to_t, dim=-1, keepdim=True).clamp_min(1e-6)
+    v0 = torch.where(state["ped_timer"] > 0, torch.zeros_like(state["ped_speed"]), state["ped_speed"])
+    acc = (v0[..., None] * e - vel) / cfg.tau
+
+    speed = torch.linalg.vector_norm(vel, dim=-1, keepdim=True)
+    heading = torch.where(speed > 1e-3, vel / speed.clamp_min(1e-6), e)
+
+    # Other pedestrians.
+    diff = pos[:, :, None, :] - pos[:, None, :, :]  # [B, P, P, 2] from j to i
+    d = torch.linalg.vector_norm(diff, dim=-1).clamp_min(1e-6)
+    n = diff / d[..., None]
+    pair = mask[:, :, None] & mask[:, None, :] & ~torch.eye(p, dtype=torch.bool)[None]
+    mag = cfg.agent_strength * torch.exp((radius[:, :, None] + radius[:, None, :] - d) / cfg.agent_range)
+    mag = mag * _anisotropy(heading[:, :, None, :], -n, cfg.anisotropy) * pair
+    acc = acc + (mag[..., None] * n).sum(dim=2)
+
+    # The robot.
+    if cfg.robot_strength > 0:
+        diff_r = pos - robot_xy[:, None, :]
+        d_r = torch.linalg.vector_norm(diff_r, dim=-1).clamp_min(1e-6)
+        n_r = diff_r / d_r[..., None]
+        mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.agent_range)
+        acc = acc + (mag_r * _anisotropy(heading, -n_r, cfg.anisotropy))[..., None] * n_r
+
+    # Walls and static circles.
+    use_numba = backend == "numba" or (backend == "auto" and pos.device.type == "cpu" and kernels.AVAILABLE)
+    geo = (state["segments"], state["seg_mask"], state["circles"], state["circ_mask"])
+    if use_numba:
+        acc = acc + kernels.static_force(pos, radius, mask, *geo, cfg.wall_strength, cfg.wall_range)
+    else:
+        acc = acc + static_force_torch(pos, radius, mask, *geo, cfg.wall_strength, cfg.wall_range)
+
+    vel = vel + dt * acc
+    cap = (cfg.max_speed_factor * state["ped_speed"])[..., None]
+    sp = torch.linalg.vector_norm(vel, dim=-1, keepdim=True)
+    vel = vel * torch.where(sp > cap, cap / sp.clamp_min(1e-6), torch.ones_like(sp))
+    new_pos = pos + dt * vel
+
+    # Hard constraint: never closer than the radius to a wall or a static circle.
+    new_pos = kernels.push_out(new_pos, radius, *geo) if use_numba else push_out_torch(new_pos, radius, *geo)
+    vel = (new_pos - pos) / dt
+    state["ped_pos"] = torch.where(mask[..., None], new_pos, pos)
+    state["ped_vel"] = torch.where(mask[..., None], vel, torch.zeros_like(vel))
+
+
+def static_force_torch(
+    pos: torch.Tensor,  # [B, P, 2]
+    radius: torch.Tensor,  # [B, P]
+    mask: torch.Tensor,  # [B, P]
+    segments: torch.Tensor,
+    seg_mask: torch.Tensor,
+    circles: torch.Tensor,
+    circ_mask: torch.Tensor,
+    strength: float,
+    rng: float,
+) -> torch.Tensor:
+    """Repulsion [B, P, 2] from walls and static circles: ``A_w exp((r_i - d_ik) / B_w) n_ik`` summed."""
+    q = closest_point_on_segments(pos, segments)  # [B, P, S, 2]
+    diff = pos[:, :, None, :] - q
+    d = torch.linalg.vector_norm(diff, dim=-1).clamp_min(1e-6)
+    mag = strength * torch.exp((radius[..., None] - d) / rng) * seg_mask[:, None]
+    force = (mag[..., None] * diff / d[..., None]).sum(dim=2)
+    if circles.shape[1] > 0:
+        diff_c = pos[:, :, None, :] - circles[:, None, :, :2]
+        d_c = torch.linalg.vector_norm(diff_c, dim=-1).clamp_min(1e-6)
+        gap = d_c - circles[:, None, :, 2]
+        mag_c = strength * torch.exp((radius[..., None] - gap) / rng) * circ_mask[:, None]
+        force = force + (mag_c[..., None] * diff_c / d_c[..., None]).sum(dim=2)
+    return force * mask[..., None]
+
+
+def push_out_torch(
+    pos: torch.Tensor,
+    radius: torch.Tensor,
+    segments: torch.Tensor,
+    seg_mask: torch.Tensor,
+    circles: torch.Tensor,
+    circ_mask: torch.Tensor,
+    passes: int = 2,
+) -> torch.Tensor:
+    """Project positions out of walls, then static circles, ``passes`` times (two resolve corners)."""
+    for _ in range(passes):
+        q = closest_point_on_segments(pos, segments)  # [B, P, S, 2]
+        diff = pos[:, :, None, :] - q
+        d = torch.linalg.vector_norm(diff, dim=-1)
+        pen = (radius[..., None] - d).clamp(min=0.0) * seg_mask[:, None]
+        pos = pos + (pen[..., None] * diff / d.clamp_min(1e-6)[..., None]).sum(dim=2)
+        if circles.shape[1] > 0:
+            diff_c = pos[:, :, None, :] - circles[:, None, :, :2]
+            d_c = torch.linalg.vector_norm(diff_c, dim=-1)
+            pen_c = (radius[..., None] + circles[:, None, :, 2] - d_c).clamp(min=0.0) * circ_mask[:, None]
+            pos = pos + (pen_c[..., None] * diff_c / d_c.clamp_min(1e-6)[..., None]).sum(dim=2)
+    return pos

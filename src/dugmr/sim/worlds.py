@@ -1,0 +1,599 @@
+"""Worlds: static geometry, pedestrian routes and start-goal tasks, generated in batches.
+
+A batch of worlds is a :class:`tensordict.TensorDict` with ``batch_size=[k]`` and these entries (S segments,
+C static circles, P pedestrian slots, W waypoints per route, all padded; masks say which slots are real)::
+
+    segments       [k, S, 4]    x1, y1, x2, y2 (walls and box edges)
+    seg_mask       [k, S]       bool
+    circles        [k, C, 3]    x, y, radius (round furniture)
+    circ_mask      [k, C]       bool
+    ped_route      [k, P, W, 2] waypoints, walked forth and back
+    ped_route_len  [k, P]       int, number of real waypoints (>= 2)
+    ped_start      [k, P, 2]    initial position (on the route)
+    ped_start_wp   [k, P]       int, index of the first waypoint to walk to
+    ped_speed      [k, P]       preferred speed, m/s
+    ped_radius     [k, P]       m
+    ped_wait       [k, P]       pause at each route end, s
+    ped_mask       [k, P]       bool
+    start          [k, 3]       robot x, y, yaw
+    goal           [k, 2]       final goal x, y
+    origin         [k, 2]       lower-left corner of the planner grid
+
+Two generators share this layout: :class:`ProceduralCorridors` (training) and :class:`FileWorld` (a YAML map
+with fixed tasks, see ``docs/worlds.md``). Nothing here is visible to a policy; the env copies only what a
+real robot would sense.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from tensordict import TensorDict
+
+from dugmr.sim.config import EnvConfig, ProceduralWorldConfig
+
+# Cardinal directions of arm slots: +x, +y, -x, -y.
+_DIRS = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+WAYPOINTS = 3  # procedural routes: arm point, junction centre, arm point
+
+
+class WorldFileError(ValueError):
+    """A world file is missing, malformed or inconsistent; the message names the field."""
+
+
+def _uniform(gen: torch.Generator, shape: tuple[int, ...], lo: float, hi: float) -> torch.Tensor:
+    return lo + (hi - lo) * torch.rand(shape, generator=gen)
+
+
+def box_segments(center: torch.Tensor, half: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Edges [..., 4, 4] of rectangles with ``center`` [..., 2], half-extents ``half`` [..., 2], ``yaw`` [...]."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    sx = torch.tensor([1.0, -1.0, -1.0, 1.0])
+    sy = torch.tensor([1.0, 1.0, -1.0, -1.0])
+    lx = half[..., None, 0] * sx  # [..., 4]
+    ly = half[..., None, 1] * sy
+    cx = center[..., None, 0] + c[..., None] * lx - s[..., None] * ly
+    cy = center[..., None, 1] + s[..., None] * lx + c[..., None] * ly
+    corners = torch.stack([cx, cy], dim=-1)  # [..., 4, 2]
+    nxt = corners.roll(-1, dims=-2)
+    return torch.cat([corners, nxt], dim=-1)
+
+
+@dataclass
+class ProceduralCorridors:
+    """Straight, L and T corridors with obstacles and pedestrians, sampled in a batch (no per-world loop).
+
+    Layout: a junction square of side ``w`` centred at the origin; an arm of length ``L`` in each used
+    cardinal direction (straight: two opposite, L: two perpendicular, T: three), the whole randomly rotated
+    by a multiple of 90 degrees. Each direction contributes three wall segments when it has an arm (two
+    sides and an end wall at ``L``) and one (the junction side) when it has none.
+    """
+
+    cfg: EnvConfig
+
+    @property
+    def wcfg(self) -> ProceduralWorldConfig:
+        return self.cfg.world
+
+    @property
+    def num_segments(self) -> int:
+        return 12 + 4 * self.wcfg.max_obstacles
+
+    @property
+    def num_circles(self) -> int:
+        return self.wcfg.max_obstacles
+
+    @property
+    def num_pedestrians(self) -> int:
+        return self.cfg.pedestrians.max_count
+
+    @property
+    def num_waypoints(self) -> int:
+        return WAYPOINTS
+
+    @property
+    def num_tasks(self) -> int:
+        return 0
+
+    def sample(self, k: int, gen: torch.Generator, task_id: torch.Tensor | None = None) -> TensorDict:
+        w = self.wcfg
+        kinds = torch.tensor([{"straight": 0, "L": 1, "T": 2}[n] for n in w.kinds])
+        probs = torch.tensor(w.kind_probs, dtype=torch.float32)
+        kind = kinds[torch.multinomial(probs, k, replacement=True, generator=gen)]  # [k]
+        # Arms in canonical directions, then rotated: straight {-x, +x}, L {-x, +y}, T {-x, +x, +y}.
+        has_arm = torch.zeros(k, 4, dtype=torch.bool)
+        has_arm[:, 2] = True
+        has_arm[:, 0] = kind != 1
+        has_arm[:, 1] = kind != 0
+        rot = torch.randint(0, 4, (k,), generator=gen)
+        idx = (torch.arange(4)[None, :] - rot[:, None]) % 4
+        has_arm = torch.gather(has_arm, 1, idx)  # direction d has the arm of canonical d - rot
+        width = _uniform(gen, (k,), *w.width)
+        length = _uniform(gen, (k, 4), *w.arm_length)
+        half = width / 2
+
+        segments, seg_mask = self._walls(has_arm, half, length)
+
+        # Route: start on arm a, goal on arm b != a, route_length apart along the centreline.
+        a, b = self._two_arms(has_arm, gen)
+        la = torch.gather(length, 1, a[:, None])[:, 0] - w.end_margin
+        lb = torch.gather(length, 1, b[:, None])[:, 0] - w.end_margin
+        route = _uniform(gen, (k,), *w.route_length).clamp(max=la + lb)
+        s_lo = (route - lb).clamp(min=0.0)
+        s_hi = torch.minimum(route, la)
+        sa = s_lo + (s_hi - s_lo) * torch.rand(k, generator=gen)
+        sb = route - sa
+        free_half = (half - 0.3).clamp(min=0.0)
+        ua, va = _DIRS[a], _DIRS[(a + 1) % 4]
+        ub, vb = _DIRS[b], _DIRS[(b + 1) % 4]
+        ja = _uniform(gen, (k,), -w.lateral_jitter, w.lateral_jitter) * free_half
+        jb = _uniform(gen, (k,), -w.lateral_jitter, w.lateral_jitter) * free_half
+        start_xy = ua * sa[:, None] + va * ja[:, None]
+        goal = ub * sb[:, None] + vb * jb[:, None]
+        first = torch.where((sa > 0.5)[:, None], torch.zeros_like(start_xy), goal)
+        heading = torch.atan2(first[:, 1] - start_xy[:, 1], first[:, 0] - start_xy[:, 0])
+        yaw = heading + _uniform(gen, (k,), -w.start_yaw_noise, w.start_yaw_noise)
+        start = torch.cat([start_xy, yaw[:, None]], dim=-1)
+
+        obs_seg, obs_seg_mask, circles, circ_mask, blobs = self._obstacles(
+            has_arm, half, length, start_xy, goal, gen
+        )
+        segments = torch.cat([segments, obs_seg], dim=1)
+        seg_mask = torch.cat([seg_mask, obs_seg_mask], dim=1)
+        peds = self._pedestrians(has_arm, half, length, start_xy, goal, blobs, gen)
+        extent = w.arm_length[1] + 0.5
+        origin = torch.full((k, 2), -extent)
+        return TensorDict(
+            {
+                "segments": segments,
+                "seg_mask": seg_mask,
+                "circles": circles,
+                "circ_mask": circ_mask,
+                "start": start,
+                "goal": goal,
+                "origin": origin,
+                **peds,
+            },
+            batch_size=[k],
+        )
+
+    # --- pieces -------------------------------------------------------------------------------------
+
+    @staticmethod
+    def _walls(has_arm: torch.Tensor, half: torch.Tensor, length: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """[k, 12, 4] wall segments: per direction, arm sides + end wall, or the junction side alone."""
+        u = _DIRS[None, :, :]  # [1, 4, 2]
+        v = _DIRS[[1, 2, 3, 0]][None, :, :]
+        h = half[:, None, None]  # [k, 1, 1]
+        big = length[:, :, None]  # [k, 4, 1]
+
+        def pt(su: torch.Tensor, sv: torch.Tensor) -> torch.Tensor:
+            return u * su + v * sv  # [k, 4, 2]
+
+        left = torch.cat([pt(h, h), pt(big, h)], dim=-1)
+        right = torch.cat([pt(h, -h), pt(big, -h)], dim=-1)
+        end = torch.cat([pt(big, -h), pt(big, h)], dim=-1)
+        side = torch.cat([pt(h, -h), pt(h, h)], dim=-1)
+        first = torch.where(has_arm[..., None], left, side)
+        segs = torch.stack([first, right, end], dim=2)  # [k, 4, 3, 4]
+        mask = torch.stack([torch.ones_like(has_arm), has_arm, has_arm], dim=2)
+        return segs.reshape(-1, 12, 4), mask.reshape(-1, 12)
+
+    @staticmethod
+    def _two_arms(has_arm: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Two distinct arm directions per world, uniformly among the arms present."""
+        w1 = has_arm.float()
+        a = torch.multinomial(w1, 1, generator=gen)[:, 0]
+        w2 = w1.scatter(1, a[:, None], 0.0)
+        b = torch.multinomial(w2, 1, generator=gen)[:, 0]
+        return a, b
+
+    def _arm_points(
+        self,
+        has_arm: torch.Tensor,
+        half: torch.Tensor,
+        length: torch.Tensor,
+        shape: tuple[int, ...],
+        inset: torch.Tensor,
+        lateral: torch.Tensor,
+        gen: torch.Generator,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Random points on random arms: along-arm in [half + inset, L - end_margin - inset].
+
+        ``shape`` = (k, n...) leading dims; ``inset`` and ``lateral`` broadcast to it (``lateral`` is the
+        lateral coordinate). Returns (xy [..., 2], direction index, along, lateral).
+        """
+        k = has_arm.shape[0]
+        n = int(math.prod(shape[1:]))
+        d = torch.multinomial(has_arm.float(), n, replacement=True, generator=gen).reshape(shape)
+        arm_len = torch.gather(length, 1, d.reshape(k, -1)).reshape(shape)
+        hb = half.reshape((k,) + (1,) * (len(shape) - 1))
+        lo = hb + inset
+        hi = (arm_len - self.wcfg.end_margin - inset).clamp(min=lo)
+        along = lo + (hi - lo) * torch.rand(shape, generator=gen)
+        xy = _DIRS[d] * along[..., None] + _DIRS[(d + 1) % 4] * lateral[..., None]
+        return xy, d, along, lateral
+
+    def _obstacles(
+        self,
+        has_arm: torch.Tensor,
+        half: torch.Tensor,
+        length: torch.Tensor,
+        start: torch.Tensor,
+        goal: torch.Tensor,
+        gen: torch.Generator,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Boxes and circles against a wall, never blocking: see :class:`ProceduralWorldConfig`.
+
+        Obstacles are placed one slot at a time (a loop over the few slots, vectorised over worlds and
+        candidates); a candidate is kept when it is far enough from start, goal and the obstacles already
+        placed that two obstacles can never close the corridor between them.
+        """
+        w = self.wcfg
+        k, m, cand = has_arm.shape[0], w.max_obstacles, 16
+        n_obs = torch.randint(w.obstacles[0], w.obstacles[1] + 1, (k,), generator=gen)
+        centers = torch.zeros(k, m, 2)
+        halves = torch.zeros(k, m, 2)  # along, lateral half-extent
+        dirs = torch.zeros(k, m, dtype=torch.long)
+        is_box = torch.rand(k, m, generator=gen) < w.box_prob
+        placed = torch.zeros(k, m, dtype=torch.bool)
+        hb = half[:, None]
+        for j in range(m):
+            h_lat = _uniform(gen, (k, cand), *w.obstacle_size)
+            h_along = torch.where(is_box[:, j : j + 1], _uniform(gen, (k, cand), *w.obstacle_size), h_lat)
+            gap_max = (2 * hb - 2 * h_lat - w.min_gap).clamp(min=0.0)
+            g = gap_max * torch.rand(k, cand, generator=gen) ** 2  # mostly flush with the wall
+            side = torch.where(torch.rand(k, cand, generator=gen) < 0.5, -1.0, 1.0)
+            lateral = side * (hb - h_lat - g)
+            xy, d, _, _ = self._arm_points(has_arm, half, length, (k, cand), h_along + 0.1, lateral, gen)
+            radius = torch.sqrt(h_lat**2 + h_along**2)
+            ok = (torch.linalg.vector_norm(xy - start[:, None], dim=-1) > w.start_clearance + radius) & (
+                torch.linalg.vector_norm(xy - goal[:, None], dim=-1) > w.start_clearance + radius
+            )
+            if j > 0:
+                # Bounding circles apart by at least min_gap + margin: no pair can seal the corridor.
+                prev_r = torch.linalg.vector_norm(halves[:, :j], dim=-1)  # [k, j]
+                dist = torch.linalg.vector_norm(xy[:, :, None] - centers[:, None, :j], dim=-1)
+                sep_ok = (dist > radius[:, :, None] + prev_r[:, None, :] + w.min_gap + 0.2) | ~placed[:, None, :j]
+                ok &= sep_ok.all(dim=-1)
+            ok &= j < n_obs[:, None]
+            any_ok = ok.any(dim=1)
+            pick = ok.float().argmax(dim=1)
+            take = lambda t: t.gather(1, pick[:, None])[:, 0]  # noqa: E731
+            centers[:, j] = xy.gather(1, pick[:, None, None].expand(k, 1, 2))[:, 0]
+            halves[:, j, 0] = take(h_along)
+            halves[:, j, 1] = take(h_lat)
+            dirs[:, j] = take(d)
+            placed[:, j] = any_ok
+        yaw = torch.atan2(_DIRS[dirs][..., 1], _DIRS[dirs][..., 0])
+        segs = box_segments(centers, halves, yaw).reshape(k, 4 * m, 4)
+        seg_mask = (placed & is_box)[:, :, None].expand(k, m, 4).reshape(k, 4 * m)
+        circles = torch.cat([centers, halves[..., 1:2]], dim=-1)
+        circ_mask = placed & ~is_box
+        blobs = torch.cat([centers, torch.linalg.vector_norm(halves, dim=-1, keepdim=True)], dim=-1)
+        blobs[..., 2] = torch.where(placed, blobs[..., 2], torch.full_like(blobs[..., 2], -1.0))
+        return segs, seg_mask, circles, circ_mask, blobs
+
+    def _pedestrians(
+        self,
+        has_arm: torch.Tensor,
+        half: torch.Tensor,
+        length: torch.Tensor,
+        start: torch.Tensor,
+        goal: torch.Tensor,
+        blobs: torch.Tensor,
+        gen: torch.Generator,
+    ) -> dict[str, torch.Tensor]:
+        """Routes arm point -> junction centre -> another arm point, kept clear of obstacles."""
+        pc, w = self.cfg.pedestrians, self.wcfg
+        k, p, cand = has_arm.shape[0], pc.max_count, 8
+        radius = _uniform(gen, (k, p), *pc.radius)
+        speed = _uniform(gen, (k, p), *pc.speed)
+        wait = _uniform(gen, (k, p), *pc.wait_time)
+        n_ped = torch.randint(pc.count[0], pc.count[1] + 1, (k,), generator=gen)
+        mask = torch.arange(p)[None, :] < n_ped[:, None]
+        free = (half[:, None, None] - radius[..., None] - 0.05).clamp(min=0.0)  # [k, p, 1]
+
+        def endpoint() -> torch.Tensor:
+            lat = _uniform(gen, (k, p, cand), -1.0, 1.0) * pc.lateral_offset * free
+            xy, _, _, _ = self._arm_points(has_arm, half, length, (k, p, cand), radius[..., None], lat, gen)
+            # Keep clear of obstacles (bounding circles); take the first clear candidate.
+            d = torch.linalg.vector_norm(xy[:, :, :, None] - blobs[:, None, None, :, :2], dim=-1)
+            clear = (d > blobs[:, None, None, :, 2] + radius[..., None, None] + 0.15).all(dim=-1)
+            pick = clear.float().argmax(dim=-1)
+            return xy.gather(2, pick[..., None, None].expand(k, p, 1, 2))[:, :, 0]
+
+        e0, e1 = endpoint(), endpoint()
+        centre = _uniform(gen, (k, p, 2), -1.0, 1.0) * pc.lateral_offset * free
+        route = torch.stack([e0, centre, e1], dim=2)  # [k, p, 3, 2]
+        # Initial position: a random point of the route, away from the robot's start.
+        leg = torch.randint(0, 2, (k, p, cand), generator=gen)
+        frac = torch.rand(k, p, cand, generator=gen)
+        a = route.gather(2, leg[..., None].expand(k, p, cand, 2))
+        b = route.gather(2, (leg + 1)[..., None].expand(k, p, cand, 2))
+        pos = a + frac[..., None] * (b - a)
+        dist = torch.linalg.vector_norm(pos - start[:, None, None], dim=-1)
+        score = torch.where(dist > w.start_clearance + radius[..., None], 1e6 + dist, dist)
+        pick = score.argmax(dim=-1)
+        ped_start = pos.gather(2, pick[..., None, None].expand(k, p, 1, 2))[:, :, 0]
+        start_wp = leg.gather(2, pick[..., None])[..., 0] + 1
+        return {
+            "ped_route": route,
+            "ped_route_len": torch.full((k, p), WAYPOINTS, dtype=torch.long),
+            "ped_start": ped_start,
+            "ped_start_wp": start_wp,
+            "ped_speed": speed,
+            "ped_radius": radius,
+            "ped_wait": wait,
+            "ped_mask": mask,
+        }
+
+
+# --- world files ----------------------------------------------------------------------------------------
+
+
+def _need(data: dict[str, Any], key: str, where: str) -> Any:
+    if key not in data:
+        raise WorldFileError(f"{where}: missing required field '{key}'")
+    return data[key]
+
+
+def _floats(value: Any, n: int, field: str) -> list[float]:
+    try:
+        out = [float(x) for x in value]
+    except (TypeError, ValueError) as e:
+        raise WorldFileError(f"{field}: expected a list of {n} numbers, got {value!r}") from e
+    if len(out) != n or not all(math.isfinite(x) for x in out):
+        raise WorldFileError(f"{field}: expected {n} finite numbers, got {value!r}")
+    return out
+
+
+@dataclass
+class WorldSpec:
+    """A parsed world file (see ``docs/worlds.md`` for the format)."""
+
+    name: str
+    segments: torch.Tensor  # [S, 4]
+    circles: torch.Tensor  # [C, 3]
+    routes: list[torch.Tensor]  # per pedestrian [W_i, 2]
+    ped_speed: torch.Tensor  # [P]
+    ped_radius: torch.Tensor  # [P]
+    ped_wait: torch.Tensor  # [P]
+    ped_group: list[str]  # per pedestrian, the density groups it belongs to ("" = always)
+    tasks: torch.Tensor  # [T, 5] start x, y, yaw, goal x, y
+    task_seed: torch.Tensor  # [T]
+    task_group: list[str]
+    bounds: tuple[float, float, float, float]
+
+    @classmethod
+    def load(cls, path: str | Path) -> WorldSpec:
+        path = Path(path)
+        if not path.is_file():
+            raise WorldFileError(f"world file not found: {path}")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise WorldFileError(f"{path}: not valid YAML: {e}") from e
+        if not isinstance(data, dict):
+            raise WorldFileError(f"{path}: top level must be a mapping with 'segments', 'tasks', ...")
+        return cls.from_dict(data, where=str(path))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "world") -> WorldSpec:
+        known = {"name", "segments", "boxes", "circles", "pedestrians", "tasks", "description", "densities"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise WorldFileError(f"{where}: unknown field(s) {unknown}; allowed: {sorted(known)}")
+        segs = [_floats(s, 4, f"segments[{i}]") for i, s in enumerate(data.get("segments") or [])]
+        seg_t = torch.tensor(segs, dtype=torch.float32).reshape(-1, 4)
+        box_list = []
+        for i, bx in enumerate(data.get("boxes") or []):
+            f = f"boxes[{i}]"
+            if not isinstance(bx, dict):
+                raise WorldFileError(f"{f}: expected a mapping with center, size, yaw")
+            c = _floats(_need(bx, "center", f), 2, f + ".center")
+            s = _floats(_need(bx, "size", f), 2, f + ".size")
+            if min(s) <= 0:
+                raise WorldFileError(f"{f}.size: both sides must be > 0, got {s}")
+            yaw = float(bx.get("yaw", 0.0))
+            box_list.append(box_segments(torch.tensor(c), torch.tensor(s) / 2, torch.tensor(yaw)))
+        if box_list:
+            seg_t = torch.cat([seg_t, torch.cat(box_list, dim=0)], dim=0)
+        if seg_t.shape[0] == 0:
+            raise WorldFileError(f"{where}: 'segments' (or 'boxes'): a world needs at least one wall")
+        circ = [_floats(c, 3, f"circles[{i}]") for i, c in enumerate(data.get("circles") or [])]
+        for i, c in enumerate(circ):
+            if c[2] <= 0:
+                raise WorldFileError(f"circles[{i}]: radius must be > 0, got {c[2]}")
+        circ_t = torch.tensor(circ, dtype=torch.float32).reshape(-1, 3)
+        routes, speed, radius, wait, group = [], [], [], [], []
+        for i, p in enumerate(data.get("pedestrians") or []):
+            f = f"pedestrians[{i}]"
+            if not isinstance(p, dict):
+                raise WorldFileError(f"{f}: expected a mapping with route, speed, radius")
+            pts = _need(p, "route", f)
+            if not isinstance(pts, list) or len(pts) < 2:
+                raise WorldFileError(f"{f}.route: needs at least 2 waypoints [x, y]")
+            routes.append(torch.tensor([_floats(q, 2, f"{f}.route[{j}]") for j, q in enumerate(pts)]))
+            sp = float(p.get("speed", 0.8))
+            if not 0 < sp <= 3:
+                raise WorldFileError(f"{f}.speed={sp} is outside the allowed range (0, 3]")
+            rd = float(p.get("radius", 0.25))
+            if not 0.05 <= rd <= 1:
+                raise WorldFileError(f"{f}.radius={rd} is outside the allowed range [0.05, 1]")
+            wt = float(p.get("wait", 0.0))
+            if not 0 <= wt <= 600:
+                raise WorldFileError(f"{f}.wait={wt} is outside the allowed range [0, 600]")
+            speed.append(sp)
+            radius.append(rd)
+            wait.append(wt)
+            group.append(str(p.get("group", "")))
+        tasks, seeds, tgroup = [], [], []
+        for i, t in enumerate(_need(data, "tasks", where) or []):
+            f = f"tasks[{i}]"
+            if not isinstance(t, dict):
+                raise WorldFileError(f"{f}: expected a mapping with start [x, y, yaw] and goal [x, y]")
+            st = _floats(_need(t, "start", f), 3, f + ".start")
+            gl = _floats(_need(t, "goal", f), 2, f + ".goal")
+            tasks.append(st + gl)
+            seeds.append(int(t.get("seed", i)))
+            tgroup.append(str(t.get("group", "")))
+        if not tasks:
+            raise WorldFileError(f"{where}: 'tasks' must list at least one start-goal task")
+        pts = [seg_t[:, :2], seg_t[:, 2:]]
+        all_pts = torch.cat(pts, dim=0)
+        lo = all_pts.min(dim=0).values
+        hi = all_pts.max(dim=0).values
+        return cls(
+            name=str(data.get("name", Path(where).stem)),
+            segments=seg_t,
+            circles=circ_t,
+            routes=routes,
+            ped_speed=torch.tensor(speed, dtype=torch.float32),
+            ped_radius=torch.tensor(radius, dtype=torch.float32),
+            ped_wait=torch.tensor(wait, dtype=torch.float32),
+            ped_group=group,
+            tasks=torch.tensor(tasks, dtype=torch.float32),
+            task_seed=torch.tensor(seeds, dtype=torch.long),
+            task_group=tgroup,
+            bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+        )
+
+
+@dataclass
+class FileWorld:
+    """One fixed map from a world file; each reset picks a task (``task_id`` if given, else at random).
+
+    Pedestrians start at the first waypoint of their route; a pedestrian whose ``group`` is set is present
+    only in tasks of that group (how the benchmark expresses crowd densities).
+    """
+
+    cfg: EnvConfig
+    spec: WorldSpec
+
+    def __post_init__(self) -> None:
+        sp = self.spec
+        p = len(sp.routes)
+        self._w = max([len(r) for r in sp.routes], default=2)
+        self._route = torch.zeros(p, self._w, 2)
+        self._route_len = torch.full((p,), 2, dtype=torch.long)
+        for i, r in enumerate(sp.routes):
+            self._route[i, : len(r)] = r
+            self._route[i, len(r) :] = r[-1]
+            self._route_len[i] = len(r)
+        groups = sorted(set(sp.task_group))
+        # presence[t, p]: pedestrian p exists in task t
+        self._presence = torch.tensor(
+            [[g == "" or g == tg for g in sp.ped_group] for tg in sp.task_group], dtype=torch.bool
+        ).reshape(len(sp.task_group), p)
+        self._groups = groups
+        self._check_tasks()
+        res, (rows, cols) = self.cfg.planner.resolution, self.cfg.planner.size
+        width, height = sp.bounds[2] - sp.bounds[0], sp.bounds[3] - sp.bounds[1]
+        if width + 1.0 > cols * res or height + 1.0 > rows * res:
+            raise WorldFileError(
+                f"world '{sp.name}' spans {width:.1f} x {height:.1f} m but the planner grid covers "
+                f"{cols * res:.1f} x {rows * res:.1f} m: raise planner.size or planner.resolution"
+            )
+
+    def _check_tasks(self) -> None:
+        """Every start and goal is collision-free and no pedestrian starts on a task's start."""
+        from dugmr.sim.geometry import distance_to_circles, distance_to_segments
+
+        sp = self.spec
+        need = self.cfg.collision_distance
+        for name, pts in (("start", sp.tasks[:, :2]), ("goal", sp.tasks[:, 3:5])):
+            d = distance_to_segments(pts[None], sp.segments[None], torch.ones(1, self.num_segments, dtype=torch.bool))
+            dmin = d.amin(-1)[0]
+            if self.num_circles:
+                dc = distance_to_circles(pts[None], sp.circles[None], torch.ones(1, self.num_circles, dtype=torch.bool))
+                dmin = torch.minimum(dmin, dc.amin(-1)[0])
+            bad = (dmin <= need).nonzero().flatten().tolist()
+            if bad:
+                i = bad[0]
+                raise WorldFileError(
+                    f"tasks[{i}].{name} {pts[i].tolist()} is {float(dmin[i]):.3f} m from the geometry; it must be "
+                    f"more than collision_distance={need} m"
+                )
+        for j, route in enumerate(self._route):
+            d = torch.linalg.vector_norm(sp.tasks[:, :2] - route[0], dim=-1) - sp.ped_radius[j]
+            bad = ((d <= need + 0.3) & self._presence[:, j]).nonzero().flatten().tolist()
+            if bad:
+                raise WorldFileError(
+                    f"pedestrians[{j}].route[0] (its start) is within {need + 0.3:.2f} m of tasks[{bad[0]}].start"
+                )
+
+    @property
+    def num_segments(self) -> int:
+        return self.spec.segments.shape[0]
+
+    @property
+    def num_circles(self) -> int:
+        return self.spec.circles.shape[0]
+
+    @property
+    def num_pedestrians(self) -> int:
+        return len(self.spec.routes)
+
+    @property
+    def num_waypoints(self) -> int:
+        return self._w
+
+    @property
+    def num_tasks(self) -> int:
+        return self.spec.tasks.shape[0]
+
+    def sample(self, k: int, gen: torch.Generator, task_id: torch.Tensor | None = None) -> TensorDict:
+        sp = self.spec
+        if task_id is None:
+            task_id = torch.randint(0, self.num_tasks, (k,), generator=gen)
+        task_id = task_id.to(torch.long).reshape(k)
+        if (task_id < 0).any() or (task_id >= self.num_tasks).any():
+            raise ValueError(f"task_id must be in [0, {self.num_tasks - 1}] for world '{sp.name}'")
+        task = sp.tasks[task_id]
+        p = self.num_pedestrians
+        origin = torch.tensor([sp.bounds[0] - 0.5, sp.bounds[1] - 0.5]).expand(k, 2).clone()
+        return TensorDict(
+            {
+                "segments": sp.segments.expand(k, -1, -1).clone(),
+                "seg_mask": torch.ones(k, self.num_segments, dtype=torch.bool),
+                "circles": sp.circles.expand(k, -1, -1).clone(),
+                "circ_mask": torch.ones(k, self.num_circles, dtype=torch.bool),
+                "start": task[:, :3].clone(),
+                "goal": task[:, 3:5].clone(),
+                "origin": origin,
+                "ped_route": self._route.expand(k, -1, -1, -1).clone(),
+                "ped_route_len": self._route_len.expand(k, -1).clone(),
+                "ped_start": self._route[:, 0].expand(k, -1, -1).clone(),
+                "ped_start_wp": torch.ones(k, p, dtype=torch.long),
+                "ped_speed": sp.ped_speed.expand(k, -1).clone(),
+                "ped_radius": sp.ped_radius.expand(k, -1).clone(),
+                "ped_wait": sp.ped_wait.expand(k, -1).clone(),
+                "ped_mask": self._presence[task_id].clone(),
+            },
+            batch_size=[k],
+        )
+
+
+def make_generator(cfg: EnvConfig) -> ProceduralCorridors | FileWorld:
+    """The world generator the config asks for: a world file if ``world_file`` is set, else procedural."""
+    if cfg.world_file:
+        path = Path(cfg.world_file)
+        if not path.is_absolute() and not path.exists():
+            packaged = Path(__file__).resolve().parent.parent / "worlds" / path.name
+            if packaged.exists():
+                path = packaged
+        return FileWorld(cfg, WorldSpec.load(path))
+    extent = 2 * (cfg.world.arm_length[1] + 0.5)
+    res, (rows, cols) = cfg.planner.resolution, cfg.planner.size
+    if extent > min(rows, cols) * res:
+        raise ValueError(
+            f"world.arm_length[1]={cfg.world.arm_length[1]} needs a planner grid of {extent:.1f} m but "
+            f"planner.size * planner.resolution covers {min(rows, cols) * res:.1f} m"
+        )
+    return ProceduralCorridors(cfg)

@@ -1,0 +1,54 @@
+"""Demo stage: render one episode of the default world to a GIF and print the env speed table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+
+from dugmr.benchmarking import env_speed
+from dugmr.envs import make_env
+from dugmr.sim.render import write_gif
+
+
+def goal_seeking_action(local_goal: torch.Tensor) -> torch.Tensor:
+    """Scripted pursuit of the local goal (robot frame [B, 2]): turn towards it, drive when facing it."""
+    bearing = torch.atan2(local_goal[:, 1], local_goal[:, 0])
+    a_w = (1.5 * bearing / torch.pi * 2).clamp(-1, 1)
+    a_v = torch.where(bearing.abs() < 0.6, torch.ones_like(bearing), -torch.ones_like(bearing))
+    return torch.stack([a_v, a_w], dim=-1)
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    st = cfg.stage
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    assert isinstance(env_cfg, dict)
+    env_cfg["max_steps"] = int(st.max_steps)
+    env = make_env(num_envs=int(st.num_envs), seed=int(cfg.seed), device=cfg.device, config=env_cfg)
+    td = env.reset()
+    frames = [env.render(0)]
+    outcome = "running"
+    steps = 0
+    for steps in range(1, int(st.max_steps) + 1):
+        action = goal_seeking_action(td["local_goal"])
+        td = env.step(TensorDict({**td.to_dict(), "action": action}, batch_size=td.batch_size))["next"]
+        if steps % int(st.gif_every) == 0:
+            frames.append(env.render(0))
+        if bool(td["done"][0]):
+            outcome = "success" if bool(td["success"][0]) else "collision" if bool(td["collision"][0]) else "timeout"
+            frames.append(env.render(0))
+            break
+    gif = write_gif(frames, run_dir / st.gif, fps=max(1, 10 // int(st.gif_every)))
+    print(f"episode: {outcome} after {steps} steps ({steps * env.cfg.dt:.1f} s) -> {gif}")
+    rows = [env_speed.run_isolated("dugmr", num_envs=int(b), steps=int(st.bench_steps)) for b in st.bench_batches]
+    print(env_speed.table(rows))
+    result = {"episode_outcome": outcome, "episode_steps": steps, "gif": str(gif), "bench": rows}
+    (run_dir / "demo.json").write_text(json.dumps(result, indent=2))
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    return result

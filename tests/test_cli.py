@@ -1,0 +1,35 @@
+"""Smoke tests of the ``dugmr`` CLI with tiny overrides (the demo stage end to end)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_demo_stage_writes_gif_and_table(tmp_path):
+    cmd = [
+        sys.executable, "-m", "dugmr.cli", f"run_dir={tmp_path}", "stage.max_steps=15", "stage.bench_batches=[2]",
+        "stage.bench_steps=5", f"hydra.run.dir={tmp_path}/hydra",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env={**os.environ, "WANDB_MODE": "disabled"},
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "env-steps/s" in proc.stdout
+    result = json.loads((tmp_path / "demo.json").read_text())
+    assert result["episode_steps"] >= 1
+    gif = tmp_path / "episode.gif"
+    assert gif.stat().st_size > 1000 and gif.read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert (tmp_path / "config.yaml").is_file()
+
+
+def test_unknown_stage_field_fails_loudly(tmp_path):
+    cmd = [sys.executable, "-m", "dugmr.cli", f"run_dir={tmp_path}", "env.robot.radius=-1",
+           f"hydra.run.dir={tmp_path}/hydra"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert proc.returncode != 0
+    assert "robot.radius" in proc.stderr

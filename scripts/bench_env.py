@@ -20,16 +20,23 @@ def main() -> None:
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64, 256])
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--torch-threads", type=int, default=1, help="torch intra-op threads (numba uses all cores)")
-    ap.add_argument("--world", choices=["default", "bench"], default="bench",
-                    help="bench: corridors with ~50 segments, the content of the VMAS scene")
+    ap.add_argument(
+        "--world",
+        choices=["default", "bench"],
+        default="bench",
+        help="bench: corridors with ~50 segments, the content of the VMAS scene",
+    )
     ap.add_argument("--no-vmas", action="store_true")
     ap.add_argument("--json", type=str, default=None)
     args = ap.parse_args()
 
     rows = []
     for b in args.batch:
-        rows.append(env_speed.run_isolated("dugmr", num_envs=b, steps=args.steps, torch_threads=args.torch_threads,
-                                           world=args.world))
+        rows.append(
+            env_speed.run_isolated(
+                "dugmr", num_envs=b, steps=args.steps, torch_threads=args.torch_threads, world=args.world
+            )
+        )
         if not args.no_vmas:
             try:
                 rows.append(env_speed.run_isolated("vmas", num_envs=b, steps=max(50, args.steps // 3)))

@@ -39,6 +39,8 @@ pedestrians:
   agent_strength: 2.0
   agent_range: 0.3
   anisotropy: 0.35
+  evasion: 0.4
+  slide: 1.0
   robot_strength: 2.0
   wall_strength: 4.0
   wall_range: 0.15

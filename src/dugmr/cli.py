@@ -1,8 +1,8 @@
 """The ``dugmr`` command: one Hydra app, the stage chosen by ``stage=<name>`` through its ``_target_``.
 
-    dugmr                                   # default stage (demo)
-    dugmr stage=demo env.max_steps=300      # any config field can be overridden
-    dugmr -m env.pedestrians.count=[3,3],[5,5] seed=0,1   # Hydra multirun
+dugmr                                   # default stage (demo)
+dugmr stage=demo env.max_steps=300      # any config field can be overridden
+dugmr -m env.pedestrians.count=[3,3],[5,5] seed=0,1   # Hydra multirun
 """
 
 from __future__ import annotations

@@ -15,16 +15,36 @@ from typing import Any
 
 import torch
 
+BENCH_WORLD: dict[str, Any] = {
+    "world": {
+        "kinds": ("T",),
+        "kind_probs": (1.0,),
+        "arm_length": (7.0, 8.0),
+        "width": (2.6, 3.0),
+        "obstacles": (10, 10),
+        "max_obstacles": 10,
+        "box_prob": 1.0,
+    },
+    "pedestrians": {"count": (5, 5)},
+}
 
-def measure_dugmr(num_envs: int, steps: int = 300, warmup: int = 30, seed: int = 0, torch_threads: int = 1,
-                  world: str = "default") -> dict[str, Any]:
+
+def measure_dugmr(
+    num_envs: int,
+    steps: int = 300,
+    warmup: int = 30,
+    seed: int = 0,
+    torch_threads: int = 1,
+    world: str = "default",
+) -> dict[str, Any]:
     """Time ``steps`` batched steps (``step_and_maybe_reset`` with random actions) after ``warmup``."""
     torch.set_num_threads(torch_threads)
     from dugmr import make_env
 
     overrides: dict[str, Any] = {}
-    if world == "bench":  # ~50 wall segments like the VMAS peer scene: up to 10 boxes
-        overrides = {"world": {"obstacles": (8, 10), "max_obstacles": 10, "width": (2.6, 3.0)}}
+    if world == "bench":
+        # The content of the VMAS peer scene: T corridors with 10 boxes (~48 segments) and 5 pedestrians.
+        overrides = BENCH_WORLD
     env = make_env(num_envs=num_envs, seed=seed, config=overrides)
     td = env.reset()
     segs = float(env.world_state()["seg_mask"].sum(-1).float().mean())

@@ -103,6 +103,8 @@ class PedestrianConfig:
     agent_strength: float = 2.0  # m/s^2, A for pedestrians and the robot
     agent_range: float = 0.3  # m, B for pedestrians and the robot
     anisotropy: float = 0.35  # lambda, weight of interactions behind the pedestrian
+    evasion: float = 0.4  # sideways share of agent repulsion (breaks head-on deadlocks); 0 = plain model
+    slide: float = 1.0  # tangential share of obstacle repulsion when walking into it (slide round, not stop)
     robot_strength: float = 2.0  # m/s^2, how strongly pedestrians avoid the robot (0 = ignore it)
     wall_strength: float = 4.0  # m/s^2
     wall_range: float = 0.15  # m
@@ -124,6 +126,8 @@ class PedestrianConfig:
         check_range("pedestrians.agent_strength", self.agent_strength, 0.0, 100.0)
         check_range("pedestrians.agent_range", self.agent_range, 0.0, 10.0, lo_open=True)
         check_range("pedestrians.anisotropy", self.anisotropy, 0.0, 1.0)
+        check_range("pedestrians.evasion", self.evasion, 0.0, 2.0)
+        check_range("pedestrians.slide", self.slide, 0.0, 5.0)
         check_range("pedestrians.robot_strength", self.robot_strength, 0.0, 100.0)
         check_range("pedestrians.wall_strength", self.wall_strength, 0.0, 100.0)
         check_range("pedestrians.wall_range", self.wall_range, 0.0, 10.0, lo_open=True)

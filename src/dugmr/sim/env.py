@@ -35,9 +35,8 @@ from dugmr.sim.planner import Planner
 from dugmr.sim.robot import action_to_command, integrate, rate_limit
 from dugmr.sim.worlds import make_generator
 
-# Dynamic state kept per environment besides the world tensors.
-_DYNAMIC = ("pose", "command", "ped_pos", "ped_vel", "ped_wp", "ped_dir", "ped_timer", "steps", "noise_std",
-            "dropout", "local_goal_w", "clearance")
+# State tensors that the step output shares without copying (see _observe and _output).
+_EXPORTED = frozenset({"pose", "clearance", "ped_pos", "ped_vel", "ped_radius", "ped_mask"})
 _OBS_KEYS = ("scan", "odom", "local_goal", "final_goal", "prev_command", "clearance")
 
 
@@ -141,10 +140,12 @@ class NavEnv(EnvBase):
                 self._state = {key: val.clone() for key, val in new.items()}
             else:
                 for key, val in new.items():
-                    # Out of place: tensors of the last step's output may alias the state.
-                    t = self._state[key].clone()
-                    t[idx] = val
-                    self._state[key] = t
+                    if key in _EXPORTED:  # out of place: the last step's output may alias these
+                        t = self._state[key].clone()
+                        t[idx] = val
+                        self._state[key] = t
+                    else:
+                        self._state[key][idx] = val
             self._observe(idx)
         return self._output(reset=True)
 
@@ -240,8 +241,15 @@ class NavEnv(EnvBase):
         circles = torch.cat([sel(s["circles"]), ped_circles], dim=1)
         circ_mask = torch.cat([sel(s["circ_mask"]), sel(s["ped_mask"])], dim=1)
         ranges = geometry.raycast(
-            pose[:, :2], pose[:, 2], lid.num_beams, sel(s["segments"]), sel(s["seg_mask"]), circles, circ_mask,
-            lid.range_max, backend=self.cfg.backend,
+            pose[:, :2],
+            pose[:, 2],
+            lid.num_beams,
+            sel(s["segments"]),
+            sel(s["seg_mask"]),
+            circles,
+            circ_mask,
+            lid.range_max,
+            backend=self.cfg.backend,
         ).to(self.device)
         k = ranges.shape[0]
         noise = torch.randn(k, lid.num_beams, generator=self._rng).to(self.device) * sel(s["noise_std"])[:, None]

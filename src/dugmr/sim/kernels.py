@@ -8,8 +8,8 @@ Two hot spots of the simulator run here when numba is installed and tensors live
   equals :func:`dugmr.sim.geometry.raycast_torch` (tested on random scenes).
 * :func:`plan`: the planner's cost-to-go field by Dijkstra (binary heap) and the look-ahead table; equal
   to the Jacobi relaxation in :mod:`dugmr.sim.planner` (same 8-connected graph, same fixed point).
-* :func:`cell_costs`, :func:`static_force`, :func:`push_out`: planner costs and pedestrian-wall
-  interaction, equal to their torch references.
+* :func:`cell_costs`, :func:`ped_step`, :func:`push_out`: planner costs, the fused social-force step and
+  the wall projection of pedestrians, equal to their torch references.
 
 Tensors are shared with numpy without copies.
 """
@@ -121,8 +121,9 @@ if AVAILABLE:
                     out[b, i] = math.inf
 
     @njit(parallel=True, cache=True)
-    def _cell_cost_kernel(origin, rows, cols, res, seg, seg_mask, circ, circ_mask, blocked, extra, scale,
-                          blocked_cost, out):  # pragma: no cover
+    def _cell_cost_kernel(
+        origin, rows, cols, res, seg, seg_mask, circ, circ_mask, blocked, extra, scale, blocked_cost, out
+    ):  # pragma: no cover
         n_env = origin.shape[0]
         for b in prange(n_env):
             for r in range(rows):
@@ -157,89 +158,55 @@ if AVAILABLE:
                     else:
                         out[b, r, c] = 1.0 + extra * math.exp(-(best - blocked) / scale)
 
-    @njit(parallel=True, cache=True)
-    def _static_force_kernel(pos, radius, mask, seg, seg_mask, circ, circ_mask, strength, rng, out):  # pragma: no cover
-        n_env, n_ped = pos.shape[0], pos.shape[1]
-        for b in prange(n_env):
-            for i in range(n_ped):
-                fx = 0.0
-                fy = 0.0
-                if mask[b, i]:
-                    px = pos[b, i, 0]
-                    py = pos[b, i, 1]
-                    for s in range(seg.shape[1]):
-                        if not seg_mask[b, s]:
-                            continue
-                        ax = seg[b, s, 0]
-                        ay = seg[b, s, 1]
-                        ex = seg[b, s, 2] - ax
-                        ey = seg[b, s, 3] - ay
-                        len2 = max(ex * ex + ey * ey, 1e-9)
-                        u = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / len2))
-                        dx = px - ax - u * ex
-                        dy = py - ay - u * ey
-                        d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
-                        m = strength * math.exp((radius[b, i] - d) / rng) / d
-                        fx += m * dx
-                        fy += m * dy
-                    for k in range(circ.shape[1]):
-                        if not circ_mask[b, k]:
-                            continue
-                        dx = px - circ[b, k, 0]
-                        dy = py - circ[b, k, 1]
-                        d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
-                        m = strength * math.exp((radius[b, i] - (d - circ[b, k, 2])) / rng) / d
-                        fx += m * dx
-                        fy += m * dy
-                out[b, i, 0] = fx
-                out[b, i, 1] = fy
+    @njit(cache=True, inline="always")
+    def _push_out_one(px, py, r, b, seg, seg_mask, circ, circ_mask, passes):  # pragma: no cover
+        for _ in range(passes):
+            sx = 0.0
+            sy = 0.0
+            for s in range(seg.shape[1]):
+                if not seg_mask[b, s]:
+                    continue
+                ax = seg[b, s, 0]
+                ay = seg[b, s, 1]
+                ex = seg[b, s, 2] - ax
+                ey = seg[b, s, 3] - ay
+                len2 = max(ex * ex + ey * ey, 1e-9)
+                u = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / len2))
+                dx = px - ax - u * ex
+                dy = py - ay - u * ey
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < r:
+                    f = (r - d) / max(d, 1e-6)
+                    sx += f * dx
+                    sy += f * dy
+            px += sx
+            py += sy
+            sx = 0.0
+            sy = 0.0
+            for k in range(circ.shape[1]):
+                if not circ_mask[b, k]:
+                    continue
+                dx = px - circ[b, k, 0]
+                dy = py - circ[b, k, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < r + circ[b, k, 2]:
+                    f = (r + circ[b, k, 2] - d) / max(d, 1e-6)
+                    sx += f * dx
+                    sy += f * dy
+            px += sx
+            py += sy
+        return px, py
 
     @njit(parallel=True, cache=True)
     def _push_out_kernel(pos, radius, seg, seg_mask, circ, circ_mask, passes, out):  # pragma: no cover
         n_env, n_ped = pos.shape[0], pos.shape[1]
         for b in prange(n_env):
             for i in range(n_ped):
-                px = pos[b, i, 0]
-                py = pos[b, i, 1]
-                r = radius[b, i]
-                for _ in range(passes):
-                    sx = 0.0
-                    sy = 0.0
-                    for s in range(seg.shape[1]):
-                        if not seg_mask[b, s]:
-                            continue
-                        ax = seg[b, s, 0]
-                        ay = seg[b, s, 1]
-                        ex = seg[b, s, 2] - ax
-                        ey = seg[b, s, 3] - ay
-                        len2 = max(ex * ex + ey * ey, 1e-9)
-                        u = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / len2))
-                        dx = px - ax - u * ex
-                        dy = py - ay - u * ey
-                        d = math.sqrt(dx * dx + dy * dy)
-                        if d < r:
-                            f = (r - d) / max(d, 1e-6)
-                            sx += f * dx
-                            sy += f * dy
-                    px += sx
-                    py += sy
-                    sx = 0.0
-                    sy = 0.0
-                    for k in range(circ.shape[1]):
-                        if not circ_mask[b, k]:
-                            continue
-                        dx = px - circ[b, k, 0]
-                        dy = py - circ[b, k, 1]
-                        d = math.sqrt(dx * dx + dy * dy)
-                        if d < r + circ[b, k, 2]:
-                            f = (r + circ[b, k, 2] - d) / max(d, 1e-6)
-                            sx += f * dx
-                            sy += f * dy
-                    px += sx
-                    py += sy
+                px, py = _push_out_one(
+                    pos[b, i, 0], pos[b, i, 1], radius[b, i], b, seg, seg_mask, circ, circ_mask, passes
+                )
                 out[b, i, 0] = px
                 out[b, i, 1] = py
-
 
     @njit(cache=True)
     def _dijkstra_one(cost, gr, gc, out):  # pragma: no cover
@@ -351,6 +318,159 @@ if AVAILABLE:
                     j = nxt[j]
                 lookahead[b, i] = j
 
+    @njit(cache=True, inline="always")
+    def _slide(nx, ny, ex, ey, sl):  # pragma: no cover
+        """n + slide * max(0, -e.n) * side * t (see pedestrians.static_force_torch)."""
+        tx = -ny
+        ty = nx
+        side = -1.0 if ex * tx + ey * ty < 0 else 1.0
+        into = max(0.0, -(ex * nx + ey * ny))
+        return nx + sl * into * side * tx, ny + sl * into * side * ty
+
+    @njit(parallel=True, cache=True)
+    def _ped_step_kernel(
+        pos,
+        vel,
+        wp,
+        dirn,
+        timer,
+        route,
+        route_len,
+        speed,
+        radius,
+        wait,
+        mask,
+        seg,
+        seg_mask,
+        circ,
+        circ_mask,
+        robot,
+        robot_radius,
+        prm,
+        dt,
+        o_pos,
+        o_vel,
+        o_wp,
+        o_dir,
+        o_timer,
+    ):  # pragma: no cover
+        # prm: tau, A, B, lambda, A_r, A_w, B_w, max_speed_factor, waypoint_tolerance, evasion, slide
+        tau, a_p, b_p, lam, a_r = prm[0], prm[1], prm[2], prm[3], prm[4]
+        a_w, b_w, cap_f, tol, ev, sl = prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
+        n_env, n_ped = pos.shape[0], pos.shape[1]
+        for b in prange(n_env):
+            for i in range(n_ped):
+                px = pos[b, i, 0]
+                py = pos[b, i, 1]
+                vx = vel[b, i, 0]
+                vy = vel[b, i, 1]
+                w_i = wp[b, i]
+                d_i = dirn[b, i]
+                tm = timer[b, i]
+                if not mask[b, i]:
+                    o_pos[b, i, 0] = px
+                    o_pos[b, i, 1] = py
+                    o_vel[b, i, 0] = 0.0
+                    o_vel[b, i, 1] = 0.0
+                    o_wp[b, i] = w_i
+                    o_dir[b, i] = d_i
+                    o_timer[b, i] = tm
+                    continue
+                # Waypoint logic (same order as the torch reference).
+                tx = route[b, i, w_i, 0] - px
+                ty = route[b, i, w_i, 1] - py
+                last = route_len[b, i] - 1
+                if math.sqrt(tx * tx + ty * ty) < tol:
+                    nxt = w_i + d_i
+                    if nxt > last or nxt < 0:
+                        d_i = -d_i
+                        tm = wait[b, i]
+                    else:
+                        tm = max(tm - dt, 0.0)
+                    w_i = min(max(w_i + d_i, 0), last)
+                else:
+                    tm = max(tm - dt, 0.0)
+                tx = route[b, i, w_i, 0] - px
+                ty = route[b, i, w_i, 1] - py
+                tn = max(math.sqrt(tx * tx + ty * ty), 1e-6)
+                ex = tx / tn
+                ey = ty / tn
+                v0 = 0.0 if tm > 0 else speed[b, i]
+                ax = (v0 * ex - vx) / tau
+                ay = (v0 * ey - vy) / tau
+                sp = math.sqrt(vx * vx + vy * vy)
+                if sp > 1e-3:
+                    hx = vx / max(sp, 1e-6)
+                    hy = vy / max(sp, 1e-6)
+                else:
+                    hx = ex
+                    hy = ey
+                r_i = radius[b, i]
+                for j in range(n_ped):
+                    if j == i or not mask[b, j]:
+                        continue
+                    dx = px - pos[b, j, 0]
+                    dy = py - pos[b, j, 1]
+                    d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
+                    nx = dx / d
+                    ny = dy / d
+                    wgt = lam + (1 - lam) * (1 - (hx * nx + hy * ny)) / 2
+                    m = a_p * math.exp((r_i + radius[b, j] - d) / b_p) * wgt
+                    ax += m * (nx - ev * ny)
+                    ay += m * (ny + ev * nx)
+                if a_r > 0:
+                    dx = px - robot[b, 0]
+                    dy = py - robot[b, 1]
+                    d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
+                    nx = dx / d
+                    ny = dy / d
+                    wgt = lam + (1 - lam) * (1 - (hx * nx + hy * ny)) / 2
+                    m = a_r * math.exp((r_i + robot_radius - d) / b_p) * wgt
+                    ax += m * (nx - ev * ny)
+                    ay += m * (ny + ev * nx)
+                for k in range(seg.shape[1]):
+                    if not seg_mask[b, k]:
+                        continue
+                    sx = seg[b, k, 0]
+                    sy = seg[b, k, 1]
+                    gx = seg[b, k, 2] - sx
+                    gy = seg[b, k, 3] - sy
+                    len2 = max(gx * gx + gy * gy, 1e-9)
+                    u = min(1.0, max(0.0, ((px - sx) * gx + (py - sy) * gy) / len2))
+                    dx = px - sx - u * gx
+                    dy = py - sy - u * gy
+                    d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
+                    m = a_w * math.exp((r_i - d) / b_w)
+                    fx, fy = _slide(dx / d, dy / d, ex, ey, sl)
+                    ax += m * fx
+                    ay += m * fy
+                for k in range(circ.shape[1]):
+                    if not circ_mask[b, k]:
+                        continue
+                    dx = px - circ[b, k, 0]
+                    dy = py - circ[b, k, 1]
+                    d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
+                    m = a_w * math.exp((r_i - (d - circ[b, k, 2])) / b_w)
+                    fx, fy = _slide(dx / d, dy / d, ex, ey, sl)
+                    ax += m * fx
+                    ay += m * fy
+                vx += dt * ax
+                vy += dt * ay
+                cap = cap_f * speed[b, i]
+                sp = math.sqrt(vx * vx + vy * vy)
+                if sp > cap:
+                    vx *= cap / max(sp, 1e-6)
+                    vy *= cap / max(sp, 1e-6)
+                # Hard wall constraint, then the velocity actually realised.
+                nx_, ny_ = _push_out_one(px + dt * vx, py + dt * vy, r_i, b, seg, seg_mask, circ, circ_mask, 2)
+                o_pos[b, i, 0] = nx_
+                o_pos[b, i, 1] = ny_
+                o_vel[b, i, 0] = (nx_ - px) / dt
+                o_vel[b, i, 1] = (ny_ - py) / dt
+                o_wp[b, i] = w_i
+                o_dir[b, i] = d_i
+                o_timer[b, i] = tm
+
 
 def raycast(
     origin: torch.Tensor,  # [B, 2]
@@ -392,30 +512,47 @@ def _np(t: torch.Tensor) -> np.ndarray:
 
 
 def cell_costs(
-    origin: torch.Tensor, rows: int, cols: int, res: float, segments: torch.Tensor, seg_mask: torch.Tensor,
-    circles: torch.Tensor, circ_mask: torch.Tensor, blocked: float, extra: float, scale: float, blocked_cost: float,
+    origin: torch.Tensor,
+    rows: int,
+    cols: int,
+    res: float,
+    segments: torch.Tensor,
+    seg_mask: torch.Tensor,
+    circles: torch.Tensor,
+    circ_mask: torch.Tensor,
+    blocked: float,
+    extra: float,
+    scale: float,
+    blocked_cost: float,
 ) -> torch.Tensor:
     """Planner cell costs [k, rows, cols] (same formula as :func:`dugmr.sim.planner.cell_costs`)."""
     out = np.empty((origin.shape[0], rows, cols), dtype=np.float32)
-    _cell_cost_kernel(_np(origin), rows, cols, res, _np(segments), _np(seg_mask), _np(circles), _np(circ_mask),
-                      blocked, extra, scale, blocked_cost, out)
-    return torch.from_numpy(out)
-
-
-def static_force(
-    pos: torch.Tensor, radius: torch.Tensor, mask: torch.Tensor, segments: torch.Tensor, seg_mask: torch.Tensor,
-    circles: torch.Tensor, circ_mask: torch.Tensor, strength: float, rng: float,
-) -> torch.Tensor:
-    """Wall and static-circle repulsion [B, P, 2] on pedestrians (see :mod:`dugmr.sim.pedestrians`)."""
-    out = np.empty(tuple(pos.shape), dtype=np.float32)
-    _static_force_kernel(_np(pos), _np(radius), _np(mask), _np(segments), _np(seg_mask), _np(circles),
-                         _np(circ_mask), strength, rng, out)
+    _cell_cost_kernel(
+        _np(origin),
+        rows,
+        cols,
+        res,
+        _np(segments),
+        _np(seg_mask),
+        _np(circles),
+        _np(circ_mask),
+        blocked,
+        extra,
+        scale,
+        blocked_cost,
+        out,
+    )
     return torch.from_numpy(out)
 
 
 def push_out(
-    pos: torch.Tensor, radius: torch.Tensor, segments: torch.Tensor, seg_mask: torch.Tensor,
-    circles: torch.Tensor, circ_mask: torch.Tensor, passes: int = 2,
+    pos: torch.Tensor,
+    radius: torch.Tensor,
+    segments: torch.Tensor,
+    seg_mask: torch.Tensor,
+    circles: torch.Tensor,
+    circ_mask: torch.Tensor,
+    passes: int = 2,
 ) -> torch.Tensor:
     """Positions [B, P, 2] projected out of walls and static circles (``passes`` rounds)."""
     out = np.empty(tuple(pos.shape), dtype=np.float32)
@@ -431,3 +568,50 @@ def plan(cost: torch.Tensor, goal_rc: torch.Tensor, hops: int) -> tuple[torch.Te
     look = np.empty((k, rows * cols), dtype=np.int64)
     _plan_kernel(c, goal_rc.to(torch.int64).contiguous().numpy(), hops, dist, look)
     return torch.from_numpy(dist).to(cost.dtype), torch.from_numpy(look)
+
+
+def ped_step(
+    state: dict[str, torch.Tensor], robot_xy: torch.Tensor, robot_radius: float, prm: list[float], dt: float
+) -> dict[str, torch.Tensor]:
+    """Fused social-force step including the wall projection; new pos, vel, wp, dir, timer tensors."""
+    if len(prm) != 11:  # numba does not bounds-check: a short parameter list would read garbage
+        raise ValueError(f"ped_step needs 11 parameters, got {len(prm)}")
+    pos = state["ped_pos"]
+    o_pos = np.empty(tuple(pos.shape), dtype=np.float32)
+    o_vel = np.empty_like(o_pos)
+    o_wp = np.empty(tuple(pos.shape[:2]), dtype=np.int64)
+    o_dir = np.empty_like(o_wp)
+    o_timer = np.empty(tuple(pos.shape[:2]), dtype=np.float32)
+    _ped_step_kernel(
+        _np(pos),
+        _np(state["ped_vel"]),
+        _np(state["ped_wp"]),
+        _np(state["ped_dir"]),
+        _np(state["ped_timer"]),
+        _np(state["ped_route"]),
+        _np(state["ped_route_len"]),
+        _np(state["ped_speed"]),
+        _np(state["ped_radius"]),
+        _np(state["ped_wait"]),
+        _np(state["ped_mask"]),
+        _np(state["segments"]),
+        _np(state["seg_mask"]),
+        _np(state["circles"]),
+        _np(state["circ_mask"]),
+        _np(robot_xy),
+        robot_radius,
+        np.asarray(prm, dtype=np.float64),
+        dt,
+        o_pos,
+        o_vel,
+        o_wp,
+        o_dir,
+        o_timer,
+    )
+    return {
+        "ped_pos": torch.from_numpy(o_pos),
+        "ped_vel": torch.from_numpy(o_vel),
+        "ped_wp": torch.from_numpy(o_wp),
+        "ped_dir": torch.from_numpy(o_dir),
+        "ped_timer": torch.from_numpy(o_timer),
+    }

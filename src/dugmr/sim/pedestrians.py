@@ -8,7 +8,9 @@ Acceleration of pedestrian i (Helbing and Molnar 1995; exponential form of Helbi
         + sum_k  A_w exp((r_i - d_ik) / B_w) n_ik                  walls, box edges, static circles
 
 with ``n`` the unit vector from the other body to i and ``w(phi) = lambda + (1 - lambda)(1 + cos phi)/2``,
-``phi`` the angle between i's heading and the direction to the other body. Speeds are capped at
+``phi`` the angle between i's heading and the direction to the other body. For agents ``n`` is replaced by
+``n + k R90 n`` (``k = evasion``): a sideways component that breaks the head-on deadlocks of the plain model
+in narrow corridors (both parties turn the same way relative to each other, so they step apart). Speeds are capped at
 ``max_speed_factor * v0``; after each step a pedestrian closer than its radius to a wall is pushed back out
 (no tunnelling since the cap keeps a step below the radius). Routes are walked forth and back, with a pause of
 ``ped_wait`` seconds at each end.
@@ -27,6 +29,11 @@ def _anisotropy(heading: torch.Tensor, towards: torch.Tensor, lam: float) -> tor
     """w(phi) for unit ``heading`` [..., 2] and unit ``towards`` (from i to the other body) [..., 2]."""
     cos_phi = (heading * towards).sum(-1)
     return lam + (1 - lam) * (1 + cos_phi) / 2
+
+
+def _evade(n: torch.Tensor, k: float) -> torch.Tensor:
+    """``n + k R90 n``: repulsion turned sideways so that two bodies meeting head-on step apart laterally."""
+    return torch.stack([n[..., 0] - k * n[..., 1], n[..., 1] + k * n[..., 0]], dim=-1)
 
 
 def step_pedestrians(
@@ -48,6 +55,24 @@ def step_pedestrians(
     if p == 0:
         return
     mask = state["ped_mask"]
+    use_numba = backend == "numba" or (backend == "auto" and pos.device.type == "cpu" and kernels.AVAILABLE)
+    geo = (state["segments"], state["seg_mask"], state["circles"], state["circ_mask"])
+    if use_numba:  # the fused kernel computes exactly the torch code below
+        prm = [
+            cfg.tau,
+            cfg.agent_strength,
+            cfg.agent_range,
+            cfg.anisotropy,
+            cfg.robot_strength,
+            cfg.wall_strength,
+            cfg.wall_range,
+            cfg.max_speed_factor,
+            cfg.waypoint_tolerance,
+            cfg.evasion,
+            cfg.slide,
+        ]
+        state.update(kernels.ped_step(state, robot_xy, robot_radius, prm, dt))
+        return
     radius = state["ped_radius"]
     route = state["ped_route"]  # [B, P, W, 2]
     wp = state["ped_wp"]
@@ -81,7 +106,7 @@ def step_pedestrians(
     pair = mask[:, :, None] & mask[:, None, :] & ~torch.eye(p, dtype=torch.bool)[None]
     mag = cfg.agent_strength * torch.exp((radius[:, :, None] + radius[:, None, :] - d) / cfg.agent_range)
     mag = mag * _anisotropy(heading[:, :, None, :], -n, cfg.anisotropy) * pair
-    acc = acc + (mag[..., None] * n).sum(dim=2)
+    acc = acc + (mag[..., None] * _evade(n, cfg.evasion)).sum(dim=2)
 
     # The robot.
     if cfg.robot_strength > 0:
@@ -89,15 +114,10 @@ def step_pedestrians(
         d_r = torch.linalg.vector_norm(diff_r, dim=-1).clamp_min(1e-6)
         n_r = diff_r / d_r[..., None]
         mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.agent_range)
-        acc = acc + (mag_r * _anisotropy(heading, -n_r, cfg.anisotropy))[..., None] * n_r
+        acc = acc + (mag_r * _anisotropy(heading, -n_r, cfg.anisotropy))[..., None] * _evade(n_r, cfg.evasion)
 
     # Walls and static circles.
-    use_numba = backend == "numba" or (backend == "auto" and pos.device.type == "cpu" and kernels.AVAILABLE)
-    geo = (state["segments"], state["seg_mask"], state["circles"], state["circ_mask"])
-    if use_numba:
-        acc = acc + kernels.static_force(pos, radius, mask, *geo, cfg.wall_strength, cfg.wall_range)
-    else:
-        acc = acc + static_force_torch(pos, radius, mask, *geo, cfg.wall_strength, cfg.wall_range)
+    acc = acc + static_force_torch(pos, radius, mask, e, *geo, cfg.wall_strength, cfg.wall_range, cfg.slide)
 
     vel = vel + dt * acc
     cap = (cfg.max_speed_factor * state["ped_speed"])[..., None]
@@ -106,7 +126,7 @@ def step_pedestrians(
     new_pos = pos + dt * vel
 
     # Hard constraint: never closer than the radius to a wall or a static circle.
-    new_pos = kernels.push_out(new_pos, radius, *geo) if use_numba else push_out_torch(new_pos, radius, *geo)
+    new_pos = push_out_torch(new_pos, radius, *geo)
     vel = (new_pos - pos) / dt
     state["ped_pos"] = torch.where(mask[..., None], new_pos, pos)
     state["ped_vel"] = torch.where(mask[..., None], vel, torch.zeros_like(vel))
@@ -116,25 +136,39 @@ def static_force_torch(
     pos: torch.Tensor,  # [B, P, 2]
     radius: torch.Tensor,  # [B, P]
     mask: torch.Tensor,  # [B, P]
+    desired: torch.Tensor,  # [B, P, 2] unit desired direction
     segments: torch.Tensor,
     seg_mask: torch.Tensor,
     circles: torch.Tensor,
     circ_mask: torch.Tensor,
     strength: float,
     rng: float,
+    slide: float,
 ) -> torch.Tensor:
-    """Repulsion [B, P, 2] from walls and static circles: ``A_w exp((r_i - d_ik) / B_w) n_ik`` summed."""
+    """Repulsion [B, P, 2] from walls and static circles, ``A_w exp((r_i - d_ik) / B_w)`` times
+    ``n_ik + slide * max(0, -e.n_ik) * s t_ik``: ``t`` the tangent, ``s`` the side of it that the desired
+    direction ``e`` points to (+1 when e is exactly head-on). The tangential part lets a pedestrian walking
+    into an obstacle slide round it instead of stopping dead; walking along a wall (e.n = 0) it vanishes.
+    """
+
+    def push(n: torch.Tensor, mag: torch.Tensor) -> torch.Tensor:  # n [B, P, K, 2] unit, mag [B, P, K]
+        t = torch.stack([-n[..., 1], n[..., 0]], dim=-1)
+        e = desired[:, :, None, :]
+        side = torch.where((e * t).sum(-1) < 0, -1.0, 1.0)
+        into = (-(e * n).sum(-1)).clamp(min=0.0)
+        return (mag[..., None] * (n + (slide * into * side)[..., None] * t)).sum(dim=2)
+
     q = closest_point_on_segments(pos, segments)  # [B, P, S, 2]
     diff = pos[:, :, None, :] - q
     d = torch.linalg.vector_norm(diff, dim=-1).clamp_min(1e-6)
     mag = strength * torch.exp((radius[..., None] - d) / rng) * seg_mask[:, None]
-    force = (mag[..., None] * diff / d[..., None]).sum(dim=2)
+    force = push(diff / d[..., None], mag)
     if circles.shape[1] > 0:
         diff_c = pos[:, :, None, :] - circles[:, None, :, :2]
         d_c = torch.linalg.vector_norm(diff_c, dim=-1).clamp_min(1e-6)
         gap = d_c - circles[:, None, :, 2]
         mag_c = strength * torch.exp((radius[..., None] - gap) / rng) * circ_mask[:, None]
-        force = force + (mag_c[..., None] * diff_c / d_c[..., None]).sum(dim=2)
+        force = force + push(diff_c / d_c[..., None], mag_c)
     return force * mask[..., None]
 
 

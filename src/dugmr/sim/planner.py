@@ -132,9 +132,18 @@ class Planner:
         if self._backend() == "numba":
             cfg = self.cfg
             cost = kernels.cell_costs(
-                world["origin"].cpu(), rows, cols, cfg.resolution, world["segments"].cpu(), world["seg_mask"].cpu(),
-                world["circles"].cpu(), world["circ_mask"].cpu(), cfg.blocked_distance, cfg.clearance_cost,
-                cfg.clearance_scale, BLOCKED_COST,
+                world["origin"].cpu(),
+                rows,
+                cols,
+                cfg.resolution,
+                world["segments"].cpu(),
+                world["seg_mask"].cpu(),
+                world["circles"].cpu(),
+                world["circ_mask"].cpu(),
+                cfg.blocked_distance,
+                cfg.clearance_cost,
+                cfg.clearance_scale,
+                BLOCKED_COST,
             ).to(self.device)
         else:
             cost = cell_costs(world, self.cfg)

@@ -57,8 +57,10 @@ def render_state(
         draw.rectangle([cx - 1, cy - 1, cx + 1, cy + 1], fill=(220, 30, 30))
     mask = state["ped_mask"][index].cpu()
     for (x, y), (vx, vy), r in zip(
-        state["ped_pos"][index][mask].tolist(), state["ped_vel"][index][mask].tolist(),
-        state["ped_radius"][index][mask].tolist(), strict=True,
+        state["ped_pos"][index][mask].tolist(),
+        state["ped_vel"][index][mask].tolist(),
+        state["ped_radius"][index][mask].tolist(),
+        strict=True,
     ):
         _disc(draw, px(x, y), r * scale, (245, 150, 40))
         draw.line([px(x, y), px(x + vx, y + vy)], fill=(120, 60, 0), width=2)

@@ -140,9 +140,7 @@ class ProceduralCorridors:
         yaw = heading + _uniform(gen, (k,), -w.start_yaw_noise, w.start_yaw_noise)
         start = torch.cat([start_xy, yaw[:, None]], dim=-1)
 
-        obs_seg, obs_seg_mask, circles, circ_mask, blobs = self._obstacles(
-            has_arm, half, length, start_xy, goal, gen
-        )
+        obs_seg, obs_seg_mask, circles, circ_mask, blobs = self._obstacles(has_arm, half, length, start_xy, goal, gen)
         segments = torch.cat([segments, obs_seg], dim=1)
         seg_mask = torch.cat([seg_mask, obs_seg_mask], dim=1)
         peds = self._pedestrians(has_arm, half, length, start_xy, goal, blobs, gen)
@@ -235,7 +233,7 @@ class ProceduralCorridors:
         placed that two obstacles can never close the corridor between them.
         """
         w = self.wcfg
-        k, m, cand = has_arm.shape[0], w.max_obstacles, 16
+        k, m, cand = has_arm.shape[0], w.max_obstacles, 32
         n_obs = torch.randint(w.obstacles[0], w.obstacles[1] + 1, (k,), generator=gen)
         centers = torch.zeros(k, m, 2)
         halves = torch.zeros(k, m, 2)  # along, lateral half-extent
@@ -264,7 +262,10 @@ class ProceduralCorridors:
             ok &= j < n_obs[:, None]
             any_ok = ok.any(dim=1)
             pick = ok.float().argmax(dim=1)
-            take = lambda t: t.gather(1, pick[:, None])[:, 0]  # noqa: E731
+
+            def take(t: torch.Tensor, pick: torch.Tensor = pick) -> torch.Tensor:
+                return t.gather(1, pick[:, None])[:, 0]
+
             centers[:, j] = xy.gather(1, pick[:, None, None].expand(k, 1, 2))[:, 0]
             halves[:, j, 0] = take(h_along)
             halves[:, j, 1] = take(h_lat)

@@ -27,8 +27,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     st = cfg.stage
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
-    assert isinstance(env_cfg, dict)
+    env_cfg: dict[str, Any] = OmegaConf.to_container(cfg.env, resolve=True)  # type: ignore[assignment]
     env_cfg["max_steps"] = int(st.max_steps)
     env = make_env(num_envs=int(st.num_envs), seed=int(cfg.seed), device=cfg.device, config=env_cfg)
     td = env.reset()

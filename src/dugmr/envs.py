@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
 import torch
+from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from dugmr.sim.config import EnvConfig, from_dict
 from dugmr.sim.env import NavEnv
 
-OBSERVATIONS = ("none",)  # observation transforms register here as they land (see docs/observations.md)
+
+def observation_names() -> list[str]:
+    """Valid values of ``observation``: ``"none"`` (raw sensor keys) and every registered representation."""
+    from dugmr.observations import OBSERVATIONS
+
+    return ["none", *OBSERVATIONS]
 
 
 def make_env(
@@ -19,31 +26,62 @@ def make_env(
     device: str | torch.device = "cpu",
     seed: int | None = 0,
     config: EnvConfig | Mapping[str, Any] | None = None,
+    observation_config: Any = None,
+    tracker_config: Any = None,
     **overrides: Any,
-) -> NavEnv:
+) -> EnvBase:
     """A batch-locked TorchRL env with ``batch_size=[num_envs]``.
 
     Args:
         num_envs: number of environments simulated together.
-        observation: observation representation; ``"none"`` gives the raw sensor keys (scan, odometry,
-            local goal, previous command).
+        observation: ``"none"`` gives the bare :class:`NavEnv` with the raw sensor keys (scan, odometry, local
+            goal, previous command); a representation name (``dugm``, ``ddgm``, ``ddgm_fi``, ``ogm``,
+            ``ogm_v2``, ``lidar_history``) wraps it in a ``TransformedEnv`` that adds ``("observation", ...)``,
+            with the :class:`~dugmr.perception.Tracker` in front when the representation uses tracks.
         device: torch device of the env's tensors.
         seed: seed of the env's generator (same seed, same rollout).
         config: an :class:`EnvConfig` or a mapping (e.g. a Hydra ``env`` node).
+        observation_config: an ``ObservationConfig`` or a mapping of its fields (Hydra ``observation``).
+        tracker_config: a ``TrackerConfig`` or a mapping (Hydra ``perception``).
         **overrides: top-level :class:`EnvConfig` fields, e.g. ``max_steps=300``, ``world_file=...``.
     """
-    if observation not in OBSERVATIONS:
-        raise ValueError(f"observation={observation!r} is not available; choose one of {list(OBSERVATIONS)}")
+    names = observation_names()
+    if observation not in names:
+        raise ValueError(f"observation={observation!r} is not available; choose one of {names}")
     if isinstance(config, EnvConfig):
         if overrides:
-            data = {**_to_dict(config), **overrides}
-            config = from_dict(EnvConfig, data)
+            config = from_dict(EnvConfig, {**dataclasses.asdict(config), **overrides})
     else:
         config = from_dict(EnvConfig, {**dict(config or {}), **overrides})
-    return NavEnv(config, num_envs=num_envs, device=device, seed=seed)
+    env = NavEnv(config, num_envs=num_envs, device=device, seed=seed)
+    if observation == "none":
+        return env
+    return TransformedEnv(
+        env, Compose(*observation_transforms(observation, config, observation_config, tracker_config))
+    )
 
 
-def _to_dict(cfg: EnvConfig) -> dict[str, Any]:
-    import dataclasses
+def observation_transforms(
+    observation: str, env_cfg: EnvConfig, observation_config: Any = None, tracker_config: Any = None
+) -> list:
+    """The transforms that turn sensor keys into ``observation`` (tracker first when needed)."""
+    from dugmr.observations import OBSERVATIONS
+    from dugmr.observations.config import ObservationConfig
 
-    return dataclasses.asdict(cfg)
+    cls = OBSERVATIONS[observation]
+    if isinstance(observation_config, ObservationConfig):
+        ocfg = observation_config
+        if ocfg.name != observation:
+            raise ValueError(f"observation_config.name={ocfg.name!r} does not match observation={observation!r}")
+    else:
+        ocfg = from_dict(ObservationConfig, {**dict(observation_config or {}), "name": observation})
+    transforms: list = []
+    if cls.needs_tracks:
+        from dugmr.perception import Tracker, tracker_config as make_tracker_config
+
+        tcfg = make_tracker_config(
+            tracker_config, num_beams=env_cfg.lidar.num_beams, range_max=env_cfg.lidar.range_max, dt=env_cfg.dt
+        )
+        transforms.append(Tracker(tcfg))
+    transforms.append(cls(ocfg, env_cfg))
+    return transforms

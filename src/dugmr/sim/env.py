@@ -325,8 +325,10 @@ class NavEnv(EnvBase):
         """The simulator's full state (ground truth: geometry, pedestrians, plan). Metrics, tests, render."""
         return self._state
 
-    def render(self, index: int = 0, size: int = 480, extent: float | None = None) -> np.ndarray:
+    def render(
+        self, index: int = 0, size: int = 480, extent: float | None = None, robot_frame: bool = False
+    ) -> np.ndarray:
         """RGB array [size, size, 3] of environment ``index`` (see :func:`dugmr.sim.render.render_state`)."""
         from dugmr.sim.render import render_state
 
-        return render_state(self._state, self._obs, index, self.cfg, size=size, extent=extent)
+        return render_state(self._state, self._obs, index, self.cfg, size=size, extent=extent, robot_frame=robot_frame)

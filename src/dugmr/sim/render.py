@@ -24,16 +24,32 @@ def render_state(
     cfg: EnvConfig,
     size: int = 480,
     extent: float | None = None,
+    robot_frame: bool = False,
 ) -> np.ndarray:
-    """RGB uint8 array [size, size, 3]; the view is centred on the world (``extent`` m wide, else fitted)."""
+    """RGB uint8 array [size, size, 3].
+
+    World view (default): centred on the world, ``extent`` m wide (else fitted), x to the right. Robot view
+    (``robot_frame=True``): centred on the robot with its heading up and its left to the left, the layout
+    of the observation grids (``extent`` defaults to their 16 m).
+    """
     seg = state["segments"][index][state["seg_mask"][index]].cpu()
-    pts = torch.cat([seg[:, :2], seg[:, 2:]], dim=0) if seg.numel() else torch.zeros(1, 2)
-    lo, hi = pts.min(0).values, pts.max(0).values
-    centre = (lo + hi) / 2
-    span = float(extent or (hi - lo).max().item() + 1.0)
+    pose0 = state["pose"][index].cpu().tolist()
+    if robot_frame:
+        c0, s0 = float(np.cos(pose0[2])), float(np.sin(pose0[2]))
+        centre = torch.zeros(2)
+        span = float(extent or 16.0)
+    else:
+        pts = torch.cat([seg[:, :2], seg[:, 2:]], dim=0) if seg.numel() else torch.zeros(1, 2)
+        lo, hi = pts.min(0).values, pts.max(0).values
+        centre = (lo + hi) / 2
+        span = float(extent or (hi - lo).max().item() + 1.0)
     scale = size / span
 
     def px(x: float, y: float) -> tuple[float, float]:
+        if robot_frame:  # robot frame (xr forward, yr left) drawn as (X, Y) = (-yr, xr)
+            dx, dy = x - pose0[0], y - pose0[1]
+            xr, yr = c0 * dx + s0 * dy, -s0 * dx + c0 * dy
+            x, y = -yr, xr
         return ((x - float(centre[0])) * scale + size / 2, size / 2 - (y - float(centre[1])) * scale)
 
     img = Image.new("RGB", (size, size), (255, 255, 255))

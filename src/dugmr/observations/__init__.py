@@ -1,0 +1,20 @@
+"""The observation family: one TorchRL transform per representation (paper, observation ablation).
+
+``OBSERVATIONS`` maps the names used by ``observation=<name>`` and ``dugmr.make_env(observation=...)`` to
+their transform classes.
+"""
+
+from __future__ import annotations
+
+from dugmr.observations.base import ObservationTransform
+from dugmr.observations.ddgm import DDGM, DDGMFI
+from dugmr.observations.dugm import DUGM
+from dugmr.observations.lidar_history import LidarHistory
+from dugmr.observations.ogm import OGM
+from dugmr.observations.ogm_v2 import OGMV2
+
+OBSERVATIONS: dict[str, type[ObservationTransform]] = {
+    cls.name: cls for cls in (OGM, OGMV2, DDGM, DDGMFI, DUGM, LidarHistory)
+}
+
+__all__ = ["DDGM", "DDGMFI", "DUGM", "OBSERVATIONS", "OGM", "OGMV2", "LidarHistory", "ObservationTransform"]

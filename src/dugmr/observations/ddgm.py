@@ -1,0 +1,47 @@
+"""DDGM and DDGM+FI: deterministic dynamic grid maps, channels [U_t, max(S_t, D_t)] (paper, ablation).
+
+DDGM uses the same tracks and the same speed-clipped rollout as DUGM but no uncertainty in the spatial
+support: D_t is 1 in the cell containing each predicted centre mu(tau) and 0 elsewhere. This is the
+zero-covariance limit of DUGM's rasterisation (a Gaussian whose support shrinks inside one cell), so the two
+differ only in the uncertainty, which is what the ablation isolates.
+
+DDGM+FI adds a fixed inflation equal to DUGM's clipping upper bounds: every predicted centre carries the
+covariance ``B diag(0.64, 0.09) B^T`` in the motion-aligned basis (the isotropic branch's geometric mean
+below 0.05 m/s), rasterised with the same chi2 support as DUGM.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from dugmr.observations.base import GRID_DTYPE, ObservationTransform
+from dugmr.observations.prediction import fixed_inflation, rasterize, rasterize_centres, rollout
+
+
+class DDGM(ObservationTransform):
+    """Deterministic dynamic grid map (predicted centres only)."""
+
+    name = "ddgm"
+    channels = 2
+    needs_tracks = True
+
+    def dynamic_map(self, td: TensorDictBase) -> torch.Tensor:
+        mu, _, _ = rollout(td.get(("tracks", "mean")).float(), self.cfg.prediction)
+        return rasterize_centres(mu, td.get(("tracks", "valid")), self.cfg.grid)
+
+    def compute(self, td: TensorDictBase) -> torch.Tensor:
+        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")))
+        c = torch.maximum(s, self.dynamic_map(td).to(s.device))
+        return torch.stack([u, c], dim=1).to(GRID_DTYPE)
+
+
+class DDGMFI(DDGM):
+    """DDGM with fixed inflation matched to DUGM's variance caps."""
+
+    name = "ddgm_fi"
+
+    def dynamic_map(self, td: TensorDictBase) -> torch.Tensor:
+        p = self.cfg.prediction
+        g = fixed_inflation(td.get(("tracks", "mean")).float(), td.get(("tracks", "valid")), p)
+        return rasterize(g, self.cfg.grid, p.chi2_max, self.cfg.backend)

@@ -1,0 +1,35 @@
+"""DUGM: the paper's dynamic uncertainty grid map, channels [U_t, C_t] (Eq. obs-grid-branch).
+
+``C_t = max(S_t, D_t)`` (Eq. dugm-visible-cost-main) with D_t the rasterised track predictions of
+:func:`dugmr.observations.prediction.predict` (Eqs. dugm-predicted-centre, dugm-directional-variance,
+dugm-effective-covariance, dugm-gaussian-diffusion).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from dugmr.observations.base import GRID_DTYPE, ObservationTransform
+from dugmr.observations.prediction import predict, rasterize
+
+
+class DUGM(ObservationTransform):
+    """Uncertainty-aware dynamic grid map from the scan and the Kalman tracks."""
+
+    name = "dugm"
+    channels = 2
+    needs_tracks = True
+
+    def dynamic_map(self, td: TensorDictBase) -> torch.Tensor:
+        """D_t [B, N, N] float32."""
+        p = self.cfg.prediction
+        g = predict(
+            td.get(("tracks", "mean")).float(), td.get(("tracks", "cov")).float(), td.get(("tracks", "valid")), p
+        )
+        return rasterize(g, self.cfg.grid, p.chi2_max, self.cfg.backend).to(td.get("scan").device)
+
+    def compute(self, td: TensorDictBase) -> torch.Tensor:
+        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")))
+        c = torch.maximum(s, self.dynamic_map(td))
+        return torch.stack([u, c], dim=1).to(GRID_DTYPE)

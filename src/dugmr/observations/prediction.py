@@ -1,0 +1,222 @@
+"""Track rollout, uncertainty propagation and Gaussian rasterisation (paper Eqs. dugm-*).
+
+For track m with robot-frame position p, velocity v and KF covariance P (4 x 4):
+
+* speed-clipped velocity ``v_bar = v min(1, v_cap / |v|)``; predicted centre ``mu(tau) = p + tau v_bar``
+  (Eq. dugm-predicted-centre), tau in ``PredictionConfig.taus``;
+* motion-aligned basis ``B = [e_par, e_perp]``, ``e_par = v / |v|``; below ``isotropic_speed`` the basis is
+  the robot frame and the directional scales are replaced by their geometric means (ours);
+* the velocity covariance is scaled by ``s_v`` in that basis before propagation: P is congruence-transformed
+  by ``T = blockdiag(I, B diag(sqrt s_v) B^T)`` (ours: cross terms scaled by the square roots, which keeps P
+  positive semi-definite);
+* constant-velocity propagation of the position block
+  ``P_pp(tau) = P_pp + tau (P_pv + P_vp) + tau^2 P_vv``, expressed in the basis:
+  ``sigma^2_KF,d(tau) = e_d^T P_pp(tau) e_d``;
+* ``sigma~^2_d = sigma^2_KF,d + (sigma_a s^a_d)^2 tau^4 / 4 + eps`` (Eq. dugm-directional-variance),
+  clipped to ``[lambda_min, lambda^max_d]`` (Eq. dugm-effective-covariance);
+* ``Sigma_eff = B diag(sigma^2_par, sigma^2_perp) B^T`` and, at cell centre g,
+  ``delta^2 = (g - mu)^T Sigma_eff^-1 (g - mu)``; ``D(g) = max exp(-delta^2 / 2)`` over the track-time pairs
+  with ``delta^2 <= chi2_max``, zero elsewhere (Eq. dugm-gaussian-diffusion).
+
+:func:`rasterize` evaluates each Gaussian only inside the bounding box of its chi2 ellipse and keeps the
+minimum ``delta^2`` per cell (the maximum of the exponential, in log space); :func:`rasterize_dense` is the
+all-cells torch reference.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dugmr.observations.config import GridConfig, PredictionConfig
+from dugmr.observations.grid import cell_centres, point_to_cell
+
+try:
+    from numba import njit, prange
+
+    NUMBA = True
+except ImportError:  # pragma: no cover
+    NUMBA = False
+
+
+@dataclass
+class Gaussians:
+    """Predicted Gaussians of M tracks at T times."""
+
+    mu: torch.Tensor  # [B, M, T, 2] robot frame
+    e_par: torch.Tensor  # [B, M, 2] unit motion direction (robot x axis in the isotropic branch)
+    var_par: torch.Tensor  # [B, M, T] m^2
+    var_perp: torch.Tensor  # [B, M, T] m^2
+    valid: torch.Tensor  # [B, M] bool
+
+
+def rollout(mean: torch.Tensor, cfg: PredictionConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(mu [B, M, T, 2], e_par [B, M, 2], isotropic [B, M]) for track means [B, M, 4] (x, y, vx, vy)."""
+    v = mean[..., 2:4]
+    speed = torch.linalg.vector_norm(v, dim=-1)
+    v_bar = v * (cfg.speed_cap / speed.clamp_min(1e-9)).clamp(max=1.0)[..., None]
+    taus = torch.tensor(cfg.taus, dtype=mean.dtype, device=mean.device)
+    mu = mean[..., None, 0:2] + taus[:, None] * v_bar[..., None, :]
+    iso = speed < cfg.isotropic_speed
+    e_par = torch.where(
+        iso[..., None],
+        torch.tensor([1.0, 0.0], dtype=mean.dtype, device=mean.device),
+        v / speed.clamp_min(1e-9)[..., None],
+    )
+    return mu, e_par, iso
+
+
+def predict(mean: torch.Tensor, cov: torch.Tensor, valid: torch.Tensor, cfg: PredictionConfig) -> Gaussians:
+    """DUGM Gaussians from track means [B, M, 4] and covariances [B, M, 4, 4] (see module docstring)."""
+    mu, e_par, iso = rollout(mean, cfg)
+    e_perp = torch.stack([-e_par[..., 1], e_par[..., 0]], dim=-1)
+    basis = torch.stack([e_par, e_perp], dim=-1)  # [B, M, 2, 2], columns e_par, e_perp
+    sa_i, sv_i, lm_i = cfg.isotropic
+    one = torch.ones_like(iso, dtype=mean.dtype)
+    s_v = torch.stack(
+        [torch.where(iso, sv_i * one, cfg.s_v[0] * one), torch.where(iso, sv_i * one, cfg.s_v[1] * one)], -1
+    )
+    s_a = torch.stack(
+        [torch.where(iso, sa_i * one, cfg.s_a[0] * one), torch.where(iso, sa_i * one, cfg.s_a[1] * one)], -1
+    )
+    lam_max = torch.stack(
+        [torch.where(iso, lm_i * one, cfg.lambda_max[0] * one), torch.where(iso, lm_i * one, cfg.lambda_max[1] * one)],
+        -1,
+    )
+    # Velocity block scaled in the motion-aligned basis: T_v = B diag(sqrt s_v) B^T.
+    t_v = basis @ torch.diag_embed(s_v.sqrt()) @ basis.transpose(-1, -2)
+    p_pp = cov[..., 0:2, 0:2]
+    p_pv = cov[..., 0:2, 2:4] @ t_v.transpose(-1, -2)
+    p_vv = t_v @ cov[..., 2:4, 2:4] @ t_v.transpose(-1, -2)
+    taus = torch.tensor(cfg.taus, dtype=mean.dtype, device=mean.device)[:, None, None]  # [T, 1, 1]
+    p_tau = (
+        p_pp[..., None, :, :]
+        + taus * (p_pv + p_pv.transpose(-1, -2))[..., None, :, :]
+        + taus**2 * p_vv[..., None, :, :]
+    )
+
+    # [B, M, T, 2, 2] -> variances along e_par, e_perp: e^T P e
+    def along(e: torch.Tensor) -> torch.Tensor:
+        e0, e1 = e[..., None, 0], e[..., None, 1]  # [B, M, 1]
+        return p_tau[..., 0, 0] * e0 * e0 + 2 * p_tau[..., 0, 1] * e0 * e1 + p_tau[..., 1, 1] * e1 * e1
+
+    var = torch.stack([along(e_par), along(e_perp)], dim=-1)
+    accel = 0.25 * (cfg.sigma_a * s_a[..., None, :]) ** 2 * taus[..., 0] ** 4  # [B, M, T, 2]
+    var = (var + accel + cfg.eps).clamp(min=cfg.lambda_min)
+    var = torch.minimum(var, lam_max[..., None, :])
+    return Gaussians(mu=mu, e_par=e_par, var_par=var[..., 0], var_perp=var[..., 1], valid=valid)
+
+
+def fixed_inflation(mean: torch.Tensor, valid: torch.Tensor, cfg: PredictionConfig) -> Gaussians:
+    """DDGM+FI: the deterministic rollout with the fixed covariance diag(lambda_max) in the motion basis."""
+    mu, e_par, iso = rollout(mean, cfg)
+    lm_i = cfg.isotropic[2]
+    t = mu.shape[-2]
+    iso_t = torch.full(iso.shape, lm_i, dtype=mean.dtype, device=mean.device)
+    var_par = torch.where(iso, iso_t, torch.full_like(iso_t, cfg.lambda_max[0]))[..., None].expand(*iso.shape, t)
+    var_perp = torch.where(iso, iso_t, torch.full_like(iso_t, cfg.lambda_max[1]))[..., None].expand(*iso.shape, t)
+    return Gaussians(mu=mu, e_par=e_par, var_par=var_par.contiguous(), var_perp=var_perp.contiguous(), valid=valid)
+
+
+def rasterize_dense(g: Gaussians, grid: GridConfig, chi2_max: float) -> torch.Tensor:
+    """Reference D_t [B, N, N]: every Gaussian at every cell (memory B*M*T*N*N; tests only)."""
+    cells = cell_centres(grid, g.mu.device).to(g.mu.dtype).reshape(1, 1, 1, -1, 2)  # [1,1,1,NN,2]
+    d = cells - g.mu[..., None, :]  # [B, M, T, NN, 2]
+    e_par = g.e_par[:, :, None, None, :]
+    a_par = (d * e_par).sum(-1)
+    a_perp = d[..., 1] * e_par[..., 0] - d[..., 0] * e_par[..., 1]
+    delta2 = a_par**2 / g.var_par[..., None] + a_perp**2 / g.var_perp[..., None]
+    keep = (delta2 <= chi2_max) & g.valid[:, :, None, None]
+    val = torch.where(keep, torch.exp(-0.5 * delta2), torch.zeros_like(delta2))
+    b, n = g.mu.shape[0], grid.size
+    if val.shape[1] == 0:
+        return torch.zeros(b, n, n, dtype=g.mu.dtype, device=g.mu.device)
+    return val.amax(dim=(1, 2)).reshape(b, n, n)
+
+
+if NUMBA:
+
+    @njit(parallel=True, cache=True)
+    def _raster_kernel(mu, e_par, var_par, var_perp, valid, n, res, chi2, out):  # pragma: no cover
+        n_env, n_trk, n_t = mu.shape[0], mu.shape[1], mu.shape[2]
+        half = n / 2.0
+        for b in prange(n_env):
+            best = np.full((n, n), np.inf)
+            for m in range(n_trk):
+                if not valid[b, m]:
+                    continue
+                ex = e_par[b, m, 0]
+                ey = e_par[b, m, 1]
+                for t in range(n_t):
+                    mx = mu[b, m, t, 0]
+                    my = mu[b, m, t, 1]
+                    vp = var_par[b, m, t]
+                    vq = var_perp[b, m, t]
+                    # Inverse covariance in (x, y): B diag(1/vp, 1/vq) B^T.
+                    ia = ex * ex / vp + ey * ey / vq
+                    ib = ex * ey * (1.0 / vp - 1.0 / vq)
+                    ic = ey * ey / vp + ex * ex / vq
+                    # Rows whose centre line crosses the ellipse: |dx| <= sqrt(chi2 Sigma_xx).
+                    ext_x = math.sqrt(chi2 * (vp * ex * ex + vq * ey * ey))
+                    r0 = max(0, int(math.floor(half - (mx + ext_x) / res)) - 1)
+                    r1 = min(n - 1, int(math.floor(half - (mx - ext_x) / res)) + 1)
+                    for r in range(r0, r1 + 1):
+                        gx = (half - 0.5 - r) * res - mx
+                        disc = ib * ib * gx * gx - ic * (ia * gx * gx - chi2)
+                        if disc < 0.0:
+                            continue
+                        sq = math.sqrt(disc)
+                        lo = (-ib * gx - sq) / ic  # dy interval inside the ellipse on this row
+                        hi = (-ib * gx + sq) / ic
+                        c0 = max(0, int(math.floor(half - 0.5 - (my + hi) / res)))
+                        c1 = min(n - 1, int(math.ceil(half - 0.5 - (my + lo) / res)))
+                        for c in range(c0, c1 + 1):
+                            gy = (half - 0.5 - c) * res - my
+                            d2 = ia * gx * gx + 2.0 * ib * gx * gy + ic * gy * gy
+                            if d2 < best[r, c]:
+                                best[r, c] = d2
+            for r in range(n):
+                for c in range(n):
+                    d2 = best[r, c]
+                    out[b, r, c] = math.exp(-0.5 * d2) if d2 <= chi2 else 0.0
+
+
+def rasterize(g: Gaussians, grid: GridConfig, chi2_max: float, backend: str = "auto") -> torch.Tensor:
+    """D_t [B, N, N] float32 (see module docstring); numba windowed kernel on CPU, dense torch otherwise."""
+    use_numba = backend == "numba" or (backend == "auto" and NUMBA and g.mu.device.type == "cpu")
+    if not use_numba:
+        return rasterize_dense(g, grid, chi2_max).float()
+    if not NUMBA:
+        raise RuntimeError("observation backend 'numba' requested but numba is not installed")
+    b, n = g.mu.shape[0], grid.size
+    out = np.empty((b, n, n), dtype=np.float32)
+
+    def a(t: torch.Tensor) -> np.ndarray:
+        return t.detach().to(torch.float64).contiguous().numpy()
+
+    _raster_kernel(
+        a(g.mu),
+        a(g.e_par),
+        a(g.var_par),
+        a(g.var_perp),
+        g.valid.contiguous().numpy(),
+        n,
+        float(grid.resolution),
+        float(chi2_max),
+        out,
+    )
+    return torch.from_numpy(out)
+
+
+def rasterize_centres(mu: torch.Tensor, valid: torch.Tensor, grid: GridConfig) -> torch.Tensor:
+    """DDGM support [B, N, N]: 1 in the cell containing each predicted centre, 0 elsewhere."""
+    b, n = mu.shape[0], grid.size
+    row, col, inside = point_to_cell(mu, grid)  # [B, M, T]
+    keep = inside & valid[..., None]
+    flat = torch.where(keep, row * n + col, torch.zeros_like(row)).reshape(b, -1)
+    out = torch.zeros(b, n * n, dtype=torch.float32, device=mu.device)
+    out.scatter_reduce_(1, flat, keep.reshape(b, -1).float(), reduce="amax")
+    return out.reshape(b, n, n)

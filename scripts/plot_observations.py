@@ -15,7 +15,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from dugmr import make_env  # noqa: E402

@@ -13,11 +13,23 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_demo_stage_writes_gif_and_table(tmp_path):
     cmd = [
-        sys.executable, "-m", "dugmr.cli", f"run_dir={tmp_path}", "stage.max_steps=15", "stage.bench_batches=[2]",
-        "stage.bench_steps=5", f"hydra.run.dir={tmp_path}/hydra",
+        sys.executable,
+        "-m",
+        "dugmr.cli",
+        f"run_dir={tmp_path}",
+        "stage.max_steps=15",
+        "stage.bench_batches=[2]",
+        "stage.bench_steps=5",
+        f"hydra.run.dir={tmp_path}/hydra",
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env={**os.environ, "WANDB_MODE": "disabled"},
-                          timeout=300)
+    proc = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "WANDB_MODE": "disabled"},
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "env-steps/s" in proc.stdout
     result = json.loads((tmp_path / "demo.json").read_text())
@@ -28,8 +40,14 @@ def test_demo_stage_writes_gif_and_table(tmp_path):
 
 
 def test_unknown_stage_field_fails_loudly(tmp_path):
-    cmd = [sys.executable, "-m", "dugmr.cli", f"run_dir={tmp_path}", "env.robot.radius=-1",
-           f"hydra.run.dir={tmp_path}/hydra"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "dugmr.cli",
+        f"run_dir={tmp_path}",
+        "env.robot.radius=-1",
+        f"hydra.run.dir={tmp_path}/hydra",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert proc.returncode != 0
     assert "robot.radius" in proc.stderr

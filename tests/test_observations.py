@@ -12,7 +12,7 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import dugmr
-from dugmr.observations import OBSERVATIONS, DUGM, LidarHistory
+from dugmr.observations import DUGM, OBSERVATIONS, LidarHistory
 from dugmr.observations.config import GridConfig, ObservationConfig, PredictionConfig
 from dugmr.observations.grid import ScanGrid, cell_centres, point_to_cell
 from dugmr.observations.prediction import fixed_inflation, predict, rasterize, rasterize_dense

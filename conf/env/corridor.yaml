@@ -86,7 +86,7 @@ planner:
   size:
   - 96
   - 96
-  blocked_distance: 0.3
+  blocked_distance: 0.25
   clearance_cost: 2.0
   clearance_scale: 0.4
   lookahead: 1.5

@@ -77,7 +77,8 @@ def observation_transforms(
         ocfg = from_dict(ObservationConfig, {**dict(observation_config or {}), "name": observation})
     transforms: list = []
     if cls.needs_tracks:
-        from dugmr.perception import Tracker, tracker_config as make_tracker_config
+        from dugmr.perception import Tracker
+        from dugmr.perception import tracker_config as make_tracker_config
 
         tcfg = make_tracker_config(
             tracker_config, num_beams=env_cfg.lidar.num_beams, range_max=env_cfg.lidar.range_max, dt=env_cfg.dt

@@ -212,7 +212,9 @@ class PlannerConfig:
 
     resolution: float = 0.2  # m per planner cell
     size: tuple[int, int] = (96, 96)  # cells (rows, cols); worlds must fit in size * resolution
-    blocked_distance: float = 0.30  # m, cells closer than this to geometry are blocked (> collision distance 0.19)
+    # m, cells closer than this to geometry are blocked: above the 0.19 m collision distance, and small enough
+    # that a world.min_gap passage keeps a row of free cells (min_gap >= 2 blocked_distance + resolution)
+    blocked_distance: float = 0.25
     clearance_cost: float = 2.0  # extra cost per metre next to geometry, decaying with ``clearance_scale``
     clearance_scale: float = 0.4  # m
     lookahead: float = 1.5  # m, distance of the local goal along the path
@@ -302,6 +304,12 @@ class EnvConfig:
         self.world.validate()
         self.planner.validate()
         self.reward.validate()
+        pl = self.planner
+        if not self.world_file and self.world.min_gap < 2 * pl.blocked_distance + pl.resolution - 1e-9:
+            raise ConfigError(
+                f"world.min_gap={self.world.min_gap} must be >= 2 * planner.blocked_distance + planner.resolution "
+                f"({2 * pl.blocked_distance + pl.resolution:.2f}) or the planner may find no cell in a gap"
+            )
 
 
 def from_dict(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
@@ -320,10 +328,40 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") ->
     for name, value in data.items():
         f = fields[name]
         default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        where = f"{prefix}{name}"
         if dataclasses.is_dataclass(default) and not isinstance(default, type):
-            kwargs[name] = from_dict(type(default), value, prefix=f"{prefix}{name}.")
-        elif isinstance(default, tuple) and isinstance(value, (list, tuple)):
-            kwargs[name] = tuple(value)
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{where} must be a mapping of its fields, got {value!r}")
+            kwargs[name] = from_dict(type(default), value, prefix=f"{where}.")
         else:
-            kwargs[name] = value
+            kwargs[name] = _check_type(where, value, default)
     return cls(**kwargs)
+
+
+def _check_type(where: str, value: Any, default: Any) -> Any:
+    """``value`` converted to the type of ``default``, or :class:`ConfigError` naming the field."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+            raise ConfigError(f"{where} must be an integer, got {value!r}")
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list, got {value!r}")
+        if default and all(isinstance(d, (int, float)) and not isinstance(d, bool) for d in default):
+            if len(default) == 2 and len(value) != 2:  # [low, high] intervals and (rows, cols) pairs
+                raise ConfigError(f"{where} must have 2 entries, got {list(value)!r}")
+            return tuple(_check_type(f"{where}[{i}]", v, default[0]) for i, v in enumerate(value))
+        return tuple(value)
+    if isinstance(default, str) or default is None:
+        if value is not None and not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    return value

@@ -36,7 +36,9 @@ from dugmr.sim.robot import action_to_command, integrate, rate_limit
 from dugmr.sim.worlds import make_generator
 
 # State tensors that the step output shares without copying (see _observe and _output).
-_EXPORTED = frozenset({"pose", "clearance", "ped_pos", "ped_vel", "ped_radius", "ped_mask"})
+_EXPORTED = frozenset(
+    {"pose", "clearance", "ped_pos", "ped_vel", "ped_radius", "ped_mask"} | {"r_" + n for n in rewards.NOMINAL_TERMS}
+)
 _OBS_KEYS = ("scan", "odom", "local_goal", "final_goal", "prev_command", "clearance")
 
 

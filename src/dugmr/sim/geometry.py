@@ -137,4 +137,5 @@ def distance_to_circles(points: torch.Tensor, circles: torch.Tensor, circ_mask: 
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Wrap angles to [-pi, pi)."""
-    return torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi
+    r = torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi
+    return torch.where(r >= torch.pi, r - 2 * torch.pi, r)  # remainder can round up to exactly 2 pi

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from dugmr.sim.config import RobotConfig
+from dugmr.sim.geometry import wrap_angle
 
 
 def action_to_command(action: torch.Tensor, cfg: RobotConfig) -> torch.Tensor:
@@ -51,5 +52,5 @@ def integrate(pose: torch.Tensor, command: torch.Tensor, dt: float) -> torch.Ten
     y_arc = y - v / w_safe * (torch.cos(yaw_new) - torch.cos(yaw))
     x_new = torch.where(straight, x + v * dt * torch.cos(yaw), x_arc)
     y_new = torch.where(straight, y + v * dt * torch.sin(yaw), y_arc)
-    yaw_new = torch.remainder(yaw_new + torch.pi, 2 * torch.pi) - torch.pi
+    yaw_new = wrap_angle(yaw_new)
     return torch.stack([x_new, y_new, yaw_new], dim=-1)

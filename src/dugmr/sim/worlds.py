@@ -230,7 +230,9 @@ class ProceduralCorridors:
 
         Obstacles are placed one slot at a time (a loop over the few slots, vectorised over worlds and
         candidates); a candidate is kept when it is far enough from start, goal and the obstacles already
-        placed that two obstacles can never close the corridor between them.
+        placed that two obstacles can never close the corridor between them. A slot no candidate fits gets
+        up to ``PLACEMENT_ROUNDS`` rounds of fresh candidates; after that it stays empty (rare: the lower
+        bound ``world.obstacles[0]`` is met in practice, see tests/test_worlds.py).
         """
         w = self.wcfg
         k, m, cand = has_arm.shape[0], w.max_obstacles, 32
@@ -242,35 +244,27 @@ class ProceduralCorridors:
         placed = torch.zeros(k, m, dtype=torch.bool)
         hb = half[:, None]
         for j in range(m):
-            h_lat = _uniform(gen, (k, cand), *w.obstacle_size)
-            h_along = torch.where(is_box[:, j : j + 1], _uniform(gen, (k, cand), *w.obstacle_size), h_lat)
-            gap_max = (2 * hb - 2 * h_lat - w.min_gap).clamp(min=0.0)
-            g = gap_max * torch.rand(k, cand, generator=gen) ** 2  # mostly flush with the wall
-            side = torch.where(torch.rand(k, cand, generator=gen) < 0.5, -1.0, 1.0)
-            lateral = side * (hb - h_lat - g)
-            xy, d, _, _ = self._arm_points(has_arm, half, length, (k, cand), h_along + 0.1, lateral, gen)
-            radius = torch.sqrt(h_lat**2 + h_along**2)
-            ok = (torch.linalg.vector_norm(xy - start[:, None], dim=-1) > w.start_clearance + radius) & (
-                torch.linalg.vector_norm(xy - goal[:, None], dim=-1) > w.start_clearance + radius
-            )
-            if j > 0:
-                # Bounding circles apart by at least min_gap + margin: no pair can seal the corridor.
-                prev_r = torch.linalg.vector_norm(halves[:, :j], dim=-1)  # [k, j]
-                dist = torch.linalg.vector_norm(xy[:, :, None] - centers[:, None, :j], dim=-1)
-                sep_ok = (dist > radius[:, :, None] + prev_r[:, None, :] + w.min_gap + 0.2) | ~placed[:, None, :j]
-                ok &= sep_ok.all(dim=-1)
-            ok &= j < n_obs[:, None]
-            any_ok = ok.any(dim=1)
-            pick = ok.float().argmax(dim=1)
-
-            def take(t: torch.Tensor, pick: torch.Tensor = pick) -> torch.Tensor:
-                return t.gather(1, pick[:, None])[:, 0]
-
-            centers[:, j] = xy.gather(1, pick[:, None, None].expand(k, 1, 2))[:, 0]
-            halves[:, j, 0] = take(h_along)
-            halves[:, j, 1] = take(h_lat)
-            dirs[:, j] = take(d)
-            placed[:, j] = any_ok
+            for _attempt in range(self.PLACEMENT_ROUNDS):  # more candidates only where the slot is still empty
+                self._place_slot(
+                    j,
+                    k,
+                    cand,
+                    hb,
+                    half,
+                    has_arm,
+                    length,
+                    start,
+                    goal,
+                    n_obs,
+                    is_box,
+                    centers,
+                    halves,
+                    dirs,
+                    placed,
+                    gen,
+                )
+                if bool((placed[:, j] | (j >= n_obs)).all()):
+                    break
         yaw = torch.atan2(_DIRS[dirs][..., 1], _DIRS[dirs][..., 0])
         segs = box_segments(centers, halves, yaw).reshape(k, 4 * m, 4)
         seg_mask = (placed & is_box)[:, :, None].expand(k, m, 4).reshape(k, 4 * m)
@@ -279,6 +273,44 @@ class ProceduralCorridors:
         blobs = torch.cat([centers, torch.linalg.vector_norm(halves, dim=-1, keepdim=True)], dim=-1)
         blobs[..., 2] = torch.where(placed, blobs[..., 2], torch.full_like(blobs[..., 2], -1.0))
         return segs, seg_mask, circles, circ_mask, blobs
+
+    PLACEMENT_ROUNDS = 4  # rounds of candidates per obstacle slot
+
+    def _place_slot(
+        self, j, k, cand, hb, half, has_arm, length, start, goal, n_obs, is_box, centers, halves, dirs, placed, gen
+    ) -> None:  # noqa: ANN001 - internal helper of _obstacles, tensors in place
+        """One round of candidates for obstacle slot ``j`` (writes ``centers``, ``halves``, ``dirs``, ``placed``)."""
+        w = self.wcfg
+        h_lat = _uniform(gen, (k, cand), *w.obstacle_size)
+        h_along = torch.where(is_box[:, j : j + 1], _uniform(gen, (k, cand), *w.obstacle_size), h_lat)
+        gap_max = (2 * hb - 2 * h_lat - w.min_gap).clamp(min=0.0)
+        g = gap_max * torch.rand(k, cand, generator=gen) ** 2  # mostly flush with the wall
+        side = torch.where(torch.rand(k, cand, generator=gen) < 0.5, -1.0, 1.0)
+        lateral = side * (hb - h_lat - g)
+        xy, d, _, _ = self._arm_points(has_arm, half, length, (k, cand), h_along + 0.1, lateral, gen)
+        radius = torch.sqrt(h_lat**2 + h_along**2)
+        ok = (torch.linalg.vector_norm(xy - start[:, None], dim=-1) > w.start_clearance + radius) & (
+            torch.linalg.vector_norm(xy - goal[:, None], dim=-1) > w.start_clearance + radius
+        )
+        if j > 0:
+            # Bounding circles apart by at least min_gap + margin: no pair can seal the corridor.
+            prev_r = torch.linalg.vector_norm(halves[:, :j], dim=-1)  # [k, j]
+            dist = torch.linalg.vector_norm(xy[:, :, None] - centers[:, None, :j], dim=-1)
+            sep_ok = (dist > radius[:, :, None] + prev_r[:, None, :] + w.min_gap + 0.2) | ~placed[:, None, :j]
+            ok &= sep_ok.all(dim=-1)
+        ok &= j < n_obs[:, None]
+        any_ok = ok.any(dim=1) & ~placed[:, j]  # keep what earlier rounds placed
+        pick = ok.float().argmax(dim=1)
+
+        def take(t: torch.Tensor, pick: torch.Tensor = pick) -> torch.Tensor:
+            return t.gather(1, pick[:, None])[:, 0]
+
+        sel = any_ok[:, None]
+        centers[:, j] = torch.where(sel, xy.gather(1, pick[:, None, None].expand(k, 1, 2))[:, 0], centers[:, j])
+        halves[:, j, 0] = torch.where(any_ok, take(h_along), halves[:, j, 0])
+        halves[:, j, 1] = torch.where(any_ok, take(h_lat), halves[:, j, 1])
+        dirs[:, j] = torch.where(any_ok, take(d), dirs[:, j])
+        placed[:, j] |= any_ok
 
     def _pedestrians(
         self,
@@ -319,7 +351,11 @@ class ProceduralCorridors:
         b = route.gather(2, (leg + 1)[..., None].expand(k, p, cand, 2))
         pos = a + frac[..., None] * (b - a)
         dist = torch.linalg.vector_norm(pos - start[:, None, None], dim=-1)
-        score = torch.where(dist > w.start_clearance + radius[..., None], 1e6 + dist, dist)
+        d_obs = torch.linalg.vector_norm(pos[:, :, :, None] - blobs[:, None, None, :, :2], dim=-1)
+        clear = (d_obs > blobs[:, None, None, :, 2] + radius[..., None, None] + 0.05).all(dim=-1)
+        # Prefer candidates clear of obstacles, then away from the robot, then farthest from it.
+        far = dist > w.start_clearance + radius[..., None]
+        score = 1e6 * clear.float() + 1e3 * far.float() + dist
         pick = score.argmax(dim=-1)
         ped_start = pos.gather(2, pick[..., None, None].expand(k, p, 1, 2))[:, :, 0]
         start_wp = leg.gather(2, pick[..., None])[..., 0] + 1

@@ -1,0 +1,380 @@
+"""``NavEnv``: TorchRL specs, determinism, partial resets, terminations, rewards and observations."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from dugmr import rewards
+from dugmr.sim import geometry
+from dugmr.sim.config import EnvConfig, PedestrianConfig, ProceduralWorldConfig
+from dugmr.sim.env import NavEnv
+
+EMPTY_STRAIGHT = dict(
+    world=ProceduralWorldConfig(kinds=("straight",), kind_probs=(1.0,), obstacles=(0, 0)),
+    pedestrians=PedestrianConfig(count=(0, 0)),
+)
+OBS_KEYS = {
+    "scan",
+    "odom",
+    "local_goal",
+    "final_goal",
+    "prev_command",
+    "clearance",
+    "success",
+    "collision",
+    "timeout",
+    "reward_terms",
+    "truth",
+    "done",
+    "terminated",
+    "truncated",
+}
+
+
+def actions(n, b, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.rand(b, 2, generator=g) * 2 - 1 for _ in range(n)]
+
+
+def run(env, acts):
+    td = env.reset()
+    outs = []
+    for a in acts:
+        td["action"] = a
+        td = env.step(td)["next"]
+        outs.append(td.clone())
+    return outs
+
+
+def live(env, acts):
+    """Yield each step's output while the env's state still belongs to it."""
+    td = env.reset()
+    for a in acts:
+        td["action"] = a
+        td = env.step(td)["next"]
+        yield td
+
+
+def step(env, td, action):
+    td["action"] = action
+    return env.step(td)["next"]
+
+
+# --- TorchRL contract -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("num_envs", [1, 4])
+def test_check_env_specs(num_envs):
+    env = NavEnv(EnvConfig(), num_envs=num_envs, seed=0)
+    check_env_specs(env)
+
+
+def test_rollout_shapes():
+    env = NavEnv(EnvConfig(), num_envs=3, seed=0)
+    td = env.rollout(5, break_when_any_done=False)
+    assert td.batch_size == (3, 5)
+    assert td["next", "scan"].shape == (3, 5, 360)
+    assert td["next", "reward"].shape == (3, 5, 1)
+    assert td["next", "truth", "ped_pos"].shape == (3, 5, 5, 2)
+
+
+def test_bad_num_envs():
+    with pytest.raises(ValueError, match="num_envs"):
+        NavEnv(EnvConfig(), num_envs=0)
+
+
+# --- determinism ----------------------------------------------------------------------------------
+
+
+def test_same_seed_same_trajectory():
+    acts = actions(15, 3)
+    a = run(NavEnv(EnvConfig(), num_envs=3, seed=42), acts)
+    b = run(NavEnv(EnvConfig(), num_envs=3, seed=42), acts)
+    for x, y in zip(a, b, strict=True):
+        for key in ("scan", "odom", "reward", "local_goal", "clearance", ("truth", "ped_pos")):
+            assert torch.equal(x[key], y[key]), key
+
+
+def test_different_seed_differs():
+    acts = actions(2, 3)
+    a = run(NavEnv(EnvConfig(), num_envs=3, seed=1), acts)
+    b = run(NavEnv(EnvConfig(), num_envs=3, seed=2), acts)
+    assert not torch.equal(a[-1]["scan"], b[-1]["scan"])
+    assert not torch.equal(a[-1]["odom"], b[-1]["odom"])
+
+
+def test_set_seed_restarts_sequence():
+    env = NavEnv(EnvConfig(), num_envs=2, seed=9)
+    first = env.reset()["scan"].clone()
+    env.set_seed(9)
+    again = env.reset()["scan"]
+    assert torch.equal(first, again)
+
+
+# --- partial reset --------------------------------------------------------------------------------
+
+
+def test_partial_reset_only_touches_masked_envs():
+    env = NavEnv(EnvConfig(), num_envs=4, seed=0)
+    td = env.reset()
+    for a in actions(3, 4):
+        td = step(env, td, a)
+    s = env.world_state()
+    pose_before = s["pose"].clone()
+    odom_before = td["odom"].clone()
+    goal_before = s["goal"].clone()
+    assert s["steps"].tolist() == [3, 3, 3, 3]
+    mask = torch.tensor([True, False, True, False])
+    td["_reset"] = mask[:, None]
+    out = env.reset(td)
+    s = env.world_state()
+    keep = ~mask
+    assert torch.equal(s["pose"][keep], pose_before[keep])
+    assert torch.equal(out["odom"][keep], odom_before[keep])
+    assert torch.equal(s["goal"][keep], goal_before[keep])
+    assert s["steps"].tolist() == [0, 3, 0, 3]
+    # reset envs start afresh: at their start pose, at rest
+    torch.testing.assert_close(s["pose"][mask], s["start"][mask])
+    assert (out["odom"][mask][:, 3:] == 0).all()
+    assert not torch.equal(s["pose"][mask], pose_before[mask])
+    assert not out["done"].any()
+    td = step(env, out, torch.zeros(4, 2))
+    assert env.world_state()["steps"].tolist() == [1, 4, 1, 4]
+
+
+# --- terminations ---------------------------------------------------------------------------------
+
+
+def _side_wall_pose(s, b, dist):
+    """A pose ``dist`` m from the longest wall of world ``b`` (inside the corridor), heading along it."""
+    segs = s["segments"][b][s["seg_mask"][b]]
+    lengths = torch.linalg.vector_norm(segs[:, 2:] - segs[:, :2], dim=-1)
+    seg = segs[lengths.argmax()]
+    mid = (seg[:2] + seg[2:]) / 2
+    t = (seg[2:] - seg[:2]) / lengths.max()
+    n = torch.stack([-t[1], t[0]])
+    if (n * (s["start"][b, :2] - mid)).sum() < 0:
+        n = -n
+    xy = mid + dist * n
+    return torch.tensor([xy[0], xy[1], math.atan2(t[1], t[0])])
+
+
+@pytest.fixture
+def empty_env():
+    env = NavEnv(EnvConfig(**EMPTY_STRAIGHT), num_envs=2, seed=4)
+    return env, env.reset()
+
+
+@pytest.mark.parametrize("dist,collides", [(0.15, True), (0.185, True), (0.195, False), (0.25, False)])
+def test_collision_next_to_wall(empty_env, dist, collides):
+    env, td = empty_env
+    s = env.world_state()
+    s["pose"][0] = _side_wall_pose(s, 0, dist)
+    out = step(env, td, torch.zeros(2, 2))
+    assert out["collision"][0].item() is collides
+    assert out["terminated"][0].item() is collides and out["done"][0].item() is collides
+    assert not out["truncated"][0].item()
+    assert out["reward_terms", "collision"][0].item() == (-100.0 if collides else 0.0)
+    assert out["reward_terms", "goal"][0].item() == 0.0
+    assert out["clearance"][0].item() == pytest.approx(dist - 0.089, abs=1e-4)
+    # the other env is untouched and fine
+    assert not out["done"][1].item()
+
+
+def test_success_on_goal(empty_env):
+    env, td = empty_env
+    s = env.world_state()
+    s["pose"][1, :2] = s["goal"][1]
+    out = step(env, td, torch.zeros(2, 2))
+    assert out["success"][1].item() and out["terminated"][1].item() and out["done"][1].item()
+    assert not out["collision"][1].item() and not out["truncated"][1].item()
+    assert out["reward_terms", "goal"][1].item() == 60.0
+    assert out["reward_terms", "collision"][1].item() == 0.0
+    assert not out["success"][0].item()
+
+
+def test_timeout_after_max_steps():
+    cfg = EnvConfig(max_steps=3, **EMPTY_STRAIGHT)
+    env = NavEnv(cfg, num_envs=2, seed=0)
+    td = env.reset()
+    for i in range(3):
+        td = step(env, td, torch.tensor([[-1.0, 0.0], [-1.0, 0.0]]))  # stand still
+        last = i == 2
+        assert td["truncated"].all().item() is last and td["timeout"].all().item() is last
+        assert not td["terminated"].any()
+        assert td["done"].all().item() is last
+        expected = -40.0 if last else 0.0
+        assert (td["reward_terms", "timeout"] == expected).all()
+
+
+def test_reward_is_sum_of_terms():
+    env = NavEnv(EnvConfig(), num_envs=4, seed=3)
+    for td in run(env, actions(20, 4, seed=5)):
+        total = sum(td["reward_terms", name] for name in rewards.NOMINAL_TERMS)
+        torch.testing.assert_close(td["reward"], total)
+        assert set(td["reward_terms"].keys()) == set(rewards.NOMINAL_TERMS)
+        assert torch.isfinite(td["reward"]).all()
+
+
+def test_reward_terms_hand_computed_first_step(empty_env):
+    env, td = empty_env
+    s = env.world_state()
+    pose0, lg0, c0 = s["pose"].clone(), s["local_goal_w"].clone(), s["clearance"].clone()
+    out = step(env, td, torch.tensor([[1.0, 1.0], [1.0, -1.0]]))
+    s = env.world_state()
+    # executed command after one rate-limited step from rest
+    torch.testing.assert_close(out["prev_command"], torch.tensor([[0.06, 0.75], [0.06, -0.75]]))
+    d0 = torch.linalg.vector_norm(pose0[:, :2] - lg0, dim=-1)
+    d1 = torch.linalg.vector_norm(s["pose"][:, :2] - lg0, dim=-1)
+    torch.testing.assert_close(out["reward_terms", "progress"][:, 0], 4.0 * (d0 - d1))
+    # reg: -0.04, no turn excess (0.75 < 1.2), not slow (0.06 > 0.05), dv = 0.06 -> -0.05, dw = 0.75 -> -0.05
+    torch.testing.assert_close(out["reward_terms", "reg"][:, 0], torch.full((2,), -0.14))
+    c1 = out["clearance"][:, 0]
+    near = -0.125 * ((1.2 - c1) / (1.2 - 0.101)).clamp(0, 1)
+    torch.testing.assert_close(out["reward_terms", "near"][:, 0], near)
+    close = -0.1 * ((c0 - c1).clamp(min=0) / 0.022).clamp(0, 1)
+    torch.testing.assert_close(out["reward_terms", "close"][:, 0], close)
+
+
+# --- observations ---------------------------------------------------------------------------------
+
+
+def test_scan_validity_and_noise():
+    env = NavEnv(EnvConfig(), num_envs=4, seed=8)
+    lid = env.cfg.lidar
+    for td in live(env, actions(5, 4)):
+        scan = td["scan"]
+        assert scan.shape == (4, 360) and scan.dtype == torch.float32
+        assert not torch.isnan(scan).any()
+        fin = torch.isfinite(scan)
+        assert fin.float().mean() > 0.3
+        assert (scan[~fin] == math.inf).all()
+        assert (scan[fin] >= lid.range_min).all() and (scan[fin] <= lid.range_max).all()
+        s = env.world_state()
+        circles = torch.cat([s["circles"], torch.cat([s["ped_pos"], s["ped_radius"][..., None]], -1)], 1)
+        cmask = torch.cat([s["circ_mask"], s["ped_mask"]], 1)
+        true = geometry.raycast(
+            s["pose"][:, :2],
+            s["pose"][:, 2],
+            360,
+            s["segments"],
+            s["seg_mask"],
+            circles,
+            cmask,
+            lid.range_max,
+            backend="torch",
+        )
+        assert (torch.isfinite(true) | ~fin).all()  # never a return where nothing is
+        assert ((scan - true).abs()[fin] < 5 * lid.noise_std[1]).all()
+        # dropout is at most 3 %: nearly every true in-range return comes back
+        valid_true = torch.isfinite(true) & (true > lid.range_min + 0.1) & (true < lid.range_max - 0.1)
+        assert (fin & valid_true).sum() >= 0.9 * valid_true.sum()
+
+
+def test_odom_goals_and_clearance_consistent_with_state():
+    env = NavEnv(EnvConfig(), num_envs=4, seed=6)
+    for td in live(env, actions(5, 4)):
+        s = env.world_state()
+        pose, cmd = s["pose"], s["command"]
+        torch.testing.assert_close(td["odom"], torch.cat([pose, cmd], -1))
+        torch.testing.assert_close(td["truth", "robot_pose"], pose)
+        c, sn = torch.cos(pose[:, 2]), torch.sin(pose[:, 2])
+        for key, world in (("final_goal", s["goal"]), ("local_goal", s["local_goal_w"])):
+            d = world - pose[:, :2]
+            exp = torch.stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]], -1)
+            torch.testing.assert_close(td[key], exp, atol=1e-5, rtol=1e-5)
+            # frame change preserves distance
+            torch.testing.assert_close(td[key].norm(dim=-1), d.norm(dim=-1), atol=1e-5, rtol=1e-5)
+        # clearance: independent minimum over walls, circles and pedestrians, minus the robot radius
+        for b in range(4):
+            p = pose[b, :2].double()
+            best = math.inf
+            for x1, y1, x2, y2 in s["segments"][b][s["seg_mask"][b]].double().tolist():
+                a = torch.tensor([x1, y1], dtype=torch.float64)
+                e = torch.tensor([x2 - x1, y2 - y1], dtype=torch.float64)
+                u = float(((p - a) @ e) / max(float(e @ e), 1e-12))
+                best = min(best, float((p - (a + min(1, max(0, u)) * e)).norm()))
+            for cx, cy, r in s["circles"][b][s["circ_mask"][b]].tolist():
+                best = min(best, math.hypot(p[0] - cx, p[1] - cy) - r)
+            for (px, py), r in zip(
+                s["ped_pos"][b][s["ped_mask"][b]].tolist(), s["ped_radius"][b][s["ped_mask"][b]].tolist(), strict=True
+            ):
+                best = min(best, math.hypot(p[0] - px, p[1] - py) - r)
+            assert td["clearance"][b, 0].item() == pytest.approx(best - 0.089, abs=1e-4)
+
+
+def test_truth_only_under_truth():
+    env = NavEnv(EnvConfig(), num_envs=2, seed=0)
+    td = env.reset()
+    assert set(td.keys()) == OBS_KEYS
+    out = step(env, td, torch.zeros(2, 2))
+    assert set(out.keys()) == OBS_KEYS | {"reward"}
+    assert set(out["truth"].keys()) == {"ped_pos", "ped_vel", "ped_radius", "ped_mask", "robot_pose"}
+    s = env.world_state()
+    torch.testing.assert_close(out["truth", "ped_pos"], s["ped_pos"])
+    # the observation spec lists truth as its own sub-composite
+    assert "truth" in env.observation_spec.keys()
+    for key in ("ped_pos", "ped_vel", "plan_dist", "segments", "pose", "goal"):
+        assert key not in out.keys()
+
+
+def test_nan_action_raises():
+    env = NavEnv(EnvConfig(), num_envs=2, seed=0)
+    td = env.reset()
+    td["action"] = torch.tensor([[0.0, 0.0], [math.nan, 0.0]])
+    with pytest.raises(ValueError, match="finite"):
+        env.step(td)
+
+
+def test_out_of_range_action_is_clipped():
+    env = NavEnv(EnvConfig(**EMPTY_STRAIGHT), num_envs=1, seed=0)
+    td = env.reset()
+    for _ in range(6):
+        td = step(env, td, torch.tensor([[5.0, -7.0]]))
+    torch.testing.assert_close(td["prev_command"], torch.tensor([[0.22, -2.84]]))
+
+
+def test_render_rgb():
+    env = NavEnv(EnvConfig(), num_envs=2, seed=0)
+    td = env.reset()
+    step(env, td, torch.zeros(2, 2))
+    img = env.render(index=1, size=64)
+    assert img.shape == (64, 64, 3) and img.dtype.name == "uint8"
+    assert img.min() < 100 and img.max() == 255  # walls drawn on white
+
+
+def test_outputs_are_not_mutated_by_later_steps_or_resets():
+    """Collectors keep step outputs without copying: later steps and partial resets must not alter them.
+
+    (TorchRL's ``reset(td)`` writes into the tensordict it is given, so the reset gets a copy here.)
+    """
+    env = NavEnv(EnvConfig(), num_envs=3, seed=5)
+    td = env.reset()
+    kept = []
+    for i, a in enumerate(actions(6, 3, seed=2)):
+        td = step(env, td, a)
+        kept.append((td, td.clone()))
+        if i == 2:
+            r = td.clone()
+            r["_reset"] = torch.tensor([[True], [False], [True]])
+            td = env.reset(r)
+            kept.append((td, td.clone()))
+    for out, snap in kept:
+        for key in snap.keys(include_nested=True, leaves_only=True):
+            assert torch.equal(out[key], snap[key]), key
+
+
+def test_terminal_reward_terms_survive_partial_reset(empty_env):
+    env, td = empty_env
+    s = env.world_state()
+    s["pose"][0] = _side_wall_pose(s, 0, 0.15)
+    out = step(env, td, torch.zeros(2, 2))
+    assert out["reward_terms", "collision"][0].item() == -100.0
+    r = out.clone()
+    r["_reset"] = out["done"].clone()
+    env.reset(r)  # what a collector does after a done step
+    assert out["reward_terms", "collision"][0].item() == -100.0

@@ -1,6 +1,7 @@
 # dugmr: one Hydra app; `stage=<name>` picks what runs (see docs/cli.md).
 defaults:
   - env: corridor
+  - observation: dugm
   - stage: demo
   - logger: csv
   - _self_

@@ -27,16 +27,39 @@ def main() -> None:
         help="bench: corridors with ~50 segments, the content of the VMAS scene",
     )
     ap.add_argument("--no-vmas", action="store_true")
+    ap.add_argument(
+        "--observations",
+        nargs="*",
+        default=None,
+        help="also time these observation pipelines (sim + tracker + observation) at each B; "
+        "'tracker' = sim + tracker only; no names = all of them",
+    )
     ap.add_argument("--json", type=str, default=None)
     args = ap.parse_args()
 
     rows = []
+    obs_rows: list[str] = []
+    if args.observations is not None:
+        from dugmr.observations import OBSERVATIONS
+
+        obs_rows = args.observations or ["tracker", *OBSERVATIONS]
     for b in args.batch:
         rows.append(
             env_speed.run_isolated(
                 "dugmr", num_envs=b, steps=args.steps, torch_threads=args.torch_threads, world=args.world
             )
         )
+        for obs in obs_rows:
+            rows.append(
+                env_speed.run_isolated(
+                    "dugmr",
+                    num_envs=b,
+                    steps=args.steps,
+                    torch_threads=args.torch_threads,
+                    world=args.world,
+                    observation=obs,
+                )
+            )
         if not args.no_vmas:
             try:
                 rows.append(env_speed.run_isolated("vmas", num_envs=b, steps=max(50, args.steps // 3)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dugmr import _numba  # noqa: F401 - numba's threading layer must be chosen before any kernel runs
 from dugmr.envs import make_env
 from dugmr.sim.config import EnvConfig
 from dugmr.sim.gym import register_envs

@@ -14,6 +14,7 @@ import time
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 
 BENCH_WORLD: dict[str, Any] = {
     "world": {
@@ -36,6 +37,7 @@ def measure_dugmr(
     seed: int = 0,
     torch_threads: int = 1,
     world: str = "default",
+    observation: str = "none",
 ) -> dict[str, Any]:
     """Time ``steps`` batched steps (``step_and_maybe_reset`` with random actions) after ``warmup``."""
     torch.set_num_threads(torch_threads)
@@ -45,9 +47,21 @@ def measure_dugmr(
     if world == "bench":
         # The content of the VMAS peer scene: T corridors with 10 boxes (~48 segments) and 5 pedestrians.
         overrides = BENCH_WORLD
-    env = make_env(num_envs=num_envs, seed=seed, config=overrides)
+    import dugmr.observations  # noqa: F401 - imported before the baseline RSS so it is not charged to the envs
+    import dugmr.perception  # noqa: F401
+
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if observation == "tracker":  # the simulator plus the tracker alone
+        from torchrl.envs import TransformedEnv
+
+        from dugmr.perception import Tracker
+
+        env = TransformedEnv(make_env(num_envs=num_envs, seed=seed, config=overrides), Tracker())
+    else:
+        env = make_env(num_envs=num_envs, seed=seed, config=overrides, observation=observation)
+    base = env.base_env if hasattr(env, "base_env") else env
     td = env.reset()
-    segs = float(env.world_state()["seg_mask"].sum(-1).float().mean())
+    segs = float(base.world_state()["seg_mask"].sum(-1).float().mean())
     for _ in range(warmup):
         td = env.rand_action(td)
         _, td = env.step_and_maybe_reset(td)
@@ -59,14 +73,28 @@ def measure_dugmr(
         resets += int(out["next", "done"].sum())
     elapsed = time.perf_counter() - t0
     return {
-        "sim": "dugmr",
+        "sim": "dugmr" if observation == "none" else f"dugmr+{observation}",
+        "observation": observation,
         "num_envs": num_envs,
         "env_steps_per_s": num_envs * steps / elapsed,
         "ms_per_batched_step": 1000 * elapsed / steps,
         "episodes_ended": resets,
         "mean_segments": segs,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "mb_per_env": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 - rss0) / num_envs,
+        "obs_bytes_per_env": _obs_bytes(out["next"]) // num_envs,
     }
+
+
+def _obs_bytes(td: Any) -> int:
+    """Bytes of the observation keys of one step (what a rollout buffer stores per env-step)."""
+    total = 0
+    for key in ("observation", "scan", "tracks"):
+        if key in td.keys():
+            v = td.get(key)
+            leaves = v.values(True, True) if isinstance(v, TensorDictBase) else [v]
+            total += sum(t.numel() * t.element_size() for t in leaves)
+    return total
 
 
 def measure_vmas(num_envs: int, steps: int = 200, warmup: int = 20) -> dict[str, Any]:
@@ -112,8 +140,8 @@ def table(rows: list[dict[str, Any]]) -> str:
     """Markdown table of the measurements, with the dugmr / VMAS ratio where both exist."""
     vm = {r["num_envs"]: r["env_steps_per_s"] for r in rows if r["sim"] == "vmas"}
     lines = [
-        "| sim | B | env-steps/s | ms / batched step | peak RSS (MB) | x VMAS |",
-        "| --- | ---: | ---: | ---: | ---: | ---: |",
+        "| sim | B | env-steps/s | ms / batched step | peak RSS (MB) | MB / env | obs KB / env-step | x VMAS |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in rows:
         ratio = ""
@@ -121,7 +149,8 @@ def table(rows: list[dict[str, Any]]) -> str:
             ratio = f"{r['env_steps_per_s'] / vm[r['num_envs']]:.1f}"
         lines.append(
             f"| {r['sim']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['ms_per_batched_step']:.2f} | "
-            f"{r['peak_rss_mb']:.0f} | {ratio} |"
+            f"{r['peak_rss_mb']:.0f} | {r.get('mb_per_env', float('nan')):.2f} | "
+            f"{r.get('obs_bytes_per_env', 0) / 1024:.1f} | {ratio} |"
         )
     return "\n".join(lines)
 

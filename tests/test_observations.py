@@ -279,3 +279,14 @@ def test_lidar_history_order_and_reset():
     assert torch.allclose(out[1, 0::2, 0].float() * 8, torch.tensor([3.0, 4.0, 5.0, 6.0]), atol=1e-2)
     inv = h.compute(TensorDict({"scan": torch.full((2, 360), float("inf"))}, [2]))
     assert (inv[:, -1] == 0).all() and (inv[:, -2] == 1).all()  # invalid: range channel 1.0, validity 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scan_maps_kernel_equals_torch_reference(seed):
+    sg = ScanGrid(GRID, 360, 0.089)
+    g = torch.Generator().manual_seed(seed)
+    scan = torch.rand(8, 360, generator=g) * 9
+    scan[scan > 7.5] = float("inf")
+    scan[:, ::7] = torch.rand(8, 52, generator=g) * 0.3  # endpoints under and next to the robot
+    for a, b in zip(sg.maps(scan, "numba"), sg.maps_torch(scan), strict=True):
+        assert torch.equal(a, b)

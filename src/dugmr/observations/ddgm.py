@@ -31,7 +31,7 @@ class DDGM(ObservationTransform):
         return rasterize_centres(mu, td.get(("tracks", "valid")), self.cfg.grid)
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")))
+        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
         c = torch.maximum(s, self.dynamic_map(td).to(s.device))
         return torch.stack([u, c], dim=1).to(GRID_DTYPE)
 

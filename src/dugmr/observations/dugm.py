@@ -30,6 +30,6 @@ class DUGM(ObservationTransform):
         return rasterize(g, self.cfg.grid, p.chi2_max, self.cfg.backend).to(td.get("scan").device)
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")))
+        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
         c = torch.maximum(s, self.dynamic_map(td))
         return torch.stack([u, c], dim=1).to(GRID_DTYPE)

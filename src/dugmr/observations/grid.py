@@ -23,9 +23,39 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from dugmr.observations.config import GridConfig, ScalarConfig
+
+try:
+    from numba import njit, prange
+
+    NUMBA = True
+except ImportError:  # pragma: no cover
+    NUMBA = False
+
+if NUMBA:
+
+    @njit(parallel=True, cache=True)
+    def _maps_kernel(scan, beam, r_cell, half_diag, footprint, cos, sin, n, res, s_out, u_out):  # pragma: no cover
+        n_env, n_beam = scan.shape
+        half = n / 2.0
+        for b in prange(n_env):
+            for k in range(n * n):
+                s_out[b, k] = 0.0
+            for i in range(n_beam):
+                r = scan[b, i]
+                if not math.isfinite(r):
+                    continue
+                row = math.floor(half - r * cos[i] / res)
+                col = math.floor(half - r * sin[i] / res)
+                if row >= 0 and row < n and col >= 0 and col < n:
+                    s_out[b, int(row) * n + int(col)] = 1.0
+            for k in range(n * n):
+                r = scan[b, beam[k]]
+                free = (math.isfinite(r) and r > r_cell[k] + half_diag) or footprint[k]
+                u_out[b, k] = 0.0 if (free and s_out[b, k] < 0.5) else 1.0
 
 
 def cell_centres(cfg: GridConfig, device: torch.device | str = "cpu") -> torch.Tensor:
@@ -55,10 +85,11 @@ class ScanGrid:
         g = cell_centres(cfg, device)  # [N, N, 2]
         ang = torch.atan2(g[..., 1], g[..., 0])
         self.beam = (torch.round(ang / (2 * math.pi / num_beams)).long() % num_beams).reshape(-1)  # [N*N]
-        self.r_cell = torch.linalg.vector_norm(g, dim=-1).reshape(-1)  # [N*N]
+        # float64 tables: the numba kernel and the torch path then round identically at cell boundaries
+        self.r_cell = torch.linalg.vector_norm(g.double(), dim=-1).reshape(-1)  # [N*N]
         self.half_diag = cfg.resolution * math.sqrt(2) / 2
         self.footprint = self.r_cell <= robot_radius + self.half_diag
-        angles = torch.arange(num_beams, dtype=torch.float32, device=device) * (2 * math.pi / num_beams)
+        angles = torch.arange(num_beams, dtype=torch.float64, device=device) * (2 * math.pi / num_beams)
         self.cos, self.sin = torch.cos(angles), torch.sin(angles)
 
     def to(self, device: torch.device | str) -> ScanGrid:
@@ -70,7 +101,7 @@ class ScanGrid:
         """S_t [B, N, N] float32: 1 where a valid beam ends."""
         b, n = scan.shape[0], self.cfg.size
         valid = torch.isfinite(scan)
-        r = torch.where(valid, scan, torch.zeros_like(scan))
+        r = torch.where(valid, scan, torch.zeros_like(scan)).double()
         xy = torch.stack([r * self.cos, r * self.sin], dim=-1)  # [B, R, 2]
         row, col, inside = point_to_cell(xy, self.cfg)
         keep = valid & inside
@@ -79,11 +110,26 @@ class ScanGrid:
         out.scatter_reduce_(1, flat, keep.float(), reduce="amax")  # dropped beams add 0 to cell 0: harmless
         return out.reshape(b, n, n)
 
-    def maps(self, scan: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(S_t, U_t), each [B, N, N] float32 in {0, 1}."""
+    def maps(self, scan: torch.Tensor, backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+        """(S_t, U_t), each [B, N, N] float32 in {0, 1}; numba kernel on CPU, else :meth:`maps_torch`."""
+        use_numba = backend == "numba" or (backend == "auto" and NUMBA and scan.device.type == "cpu")
+        if not use_numba:
+            return self.maps_torch(scan)
+        b, n = scan.shape[0], self.cfg.size
+        s_out = np.empty((b, n * n), dtype=np.float32)
+        u_out = np.empty((b, n * n), dtype=np.float32)
+        _maps_kernel(
+            scan.detach().to(torch.float64).contiguous().numpy(), self.beam.numpy(), self.r_cell.numpy(),
+            self.half_diag, self.footprint.numpy(), self.cos.numpy(), self.sin.numpy(), n, self.cfg.resolution,
+            s_out, u_out,
+        )
+        return torch.from_numpy(s_out).reshape(b, n, n), torch.from_numpy(u_out).reshape(b, n, n)
+
+    def maps_torch(self, scan: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reference (S_t, U_t) in torch, any device."""
         b, n = scan.shape[0], self.cfg.size
         s = self.endpoints(scan)
-        ranges = scan[:, self.beam]  # [B, N*N]; inf (invalid) never frees a cell
+        ranges = scan.double()[:, self.beam]  # [B, N*N]; inf (invalid) never frees a cell
         valid = torch.isfinite(ranges)
         free = valid & (ranges > self.r_cell + self.half_diag)
         free = (free | self.footprint) & (s.reshape(b, -1) < 0.5)

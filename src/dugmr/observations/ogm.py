@@ -22,5 +22,5 @@ class OGM(ObservationTransform):
     channels = 2
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")))
+        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
         return torch.stack([u, s], dim=1).to(GRID_DTYPE)

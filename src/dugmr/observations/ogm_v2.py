@@ -23,7 +23,7 @@ class OGMV2(ObservationTransform):
     needs_tracks = True
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")))
+        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
         mean = td.get(("tracks", "mean"))
         valid = td.get(("tracks", "valid"))
         b, n = s.shape[0], self.cfg.grid.size

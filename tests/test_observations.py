@@ -15,7 +15,7 @@ import dugmr
 from dugmr.observations import DUGM, OBSERVATIONS, LidarHistory
 from dugmr.observations.config import GridConfig, ObservationConfig, PredictionConfig
 from dugmr.observations.grid import ScanGrid, cell_centres, point_to_cell
-from dugmr.observations.prediction import fixed_inflation, predict, rasterize, rasterize_dense
+from dugmr.observations.prediction import dugm_map, fixed_inflation, predict, rasterize, rasterize_dense
 from dugmr.sim.config import EnvConfig
 
 GRID = GridConfig()
@@ -138,12 +138,15 @@ def _random_tracks(seed: int, b: int = 2, m: int = 3) -> tuple[torch.Tensor, tor
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-@pytest.mark.parametrize("backend", ["numba", "torch"])
-def test_dugm_matches_independent_reference(seed, backend):
+@pytest.mark.parametrize("path", ["fused-numba", "numba", "torch"])
+def test_dugm_matches_independent_reference(seed, path):
     p = PredictionConfig()
     mean, cov, valid = _random_tracks(seed)
     ref = _reference_dugm(mean.numpy(), cov.numpy(), valid.numpy(), p)
-    got = rasterize(predict(mean, cov, valid, p), GRID, p.chi2_max, backend).double().numpy()
+    if path == "fused-numba":  # what the DUGM transform runs on CPU
+        got = dugm_map(mean, cov, valid, p, GRID, "numba").double().numpy()
+    else:
+        got = rasterize(predict(mean, cov, valid, p), GRID, p.chi2_max, path).double().numpy()
     assert np.abs(got - ref).max() < 1e-5
 
 

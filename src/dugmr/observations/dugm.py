@@ -11,7 +11,7 @@ import torch
 from tensordict import TensorDictBase
 
 from dugmr.observations.base import GRID_DTYPE, ObservationTransform
-from dugmr.observations.prediction import predict, rasterize
+from dugmr.observations.prediction import dugm_map
 
 
 class DUGM(ObservationTransform):
@@ -23,11 +23,9 @@ class DUGM(ObservationTransform):
 
     def dynamic_map(self, td: TensorDictBase) -> torch.Tensor:
         """D_t [B, N, N] float32."""
-        p = self.cfg.prediction
-        g = predict(
-            td.get(("tracks", "mean")).float(), td.get(("tracks", "cov")).float(), td.get(("tracks", "valid")), p
-        )
-        return rasterize(g, self.cfg.grid, p.chi2_max, self.cfg.backend).to(td.get("scan").device)
+        mean, cov, valid = td.get(("tracks", "mean")), td.get(("tracks", "cov")), td.get(("tracks", "valid"))
+        d = dugm_map(mean, cov, valid, self.cfg.prediction, self.cfg.grid, self.cfg.backend)
+        return d.to(td.get("scan").device)
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
         s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)

@@ -119,9 +119,17 @@ class ScanGrid:
         s_out = np.empty((b, n * n), dtype=np.float32)
         u_out = np.empty((b, n * n), dtype=np.float32)
         _maps_kernel(
-            scan.detach().to(torch.float64).contiguous().numpy(), self.beam.numpy(), self.r_cell.numpy(),
-            self.half_diag, self.footprint.numpy(), self.cos.numpy(), self.sin.numpy(), n, self.cfg.resolution,
-            s_out, u_out,
+            scan.detach().to(torch.float64).contiguous().numpy(),
+            self.beam.numpy(),
+            self.r_cell.numpy(),
+            self.half_diag,
+            self.footprint.numpy(),
+            self.cos.numpy(),
+            self.sin.numpy(),
+            n,
+            self.cfg.resolution,
+            s_out,
+            u_out,
         )
         return torch.from_numpy(s_out).reshape(b, n, n), torch.from_numpy(u_out).reshape(b, n, n)
 

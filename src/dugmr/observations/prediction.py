@@ -139,49 +139,115 @@ def rasterize_dense(g: Gaussians, grid: GridConfig, chi2_max: float) -> torch.Te
 
 if NUMBA:
 
+    @njit(cache=True, inline="always")
+    def _splat(best, mx, my, ex, ey, vp, vq, n, res, chi2):  # pragma: no cover
+        """Lower ``best`` (min delta^2 per cell) with one Gaussian, visiting only cells in its chi2 ellipse."""
+        half = n / 2.0
+        # Inverse covariance in (x, y): B diag(1/vp, 1/vq) B^T.
+        ia = ex * ex / vp + ey * ey / vq
+        ib = ex * ey * (1.0 / vp - 1.0 / vq)
+        ic = ey * ey / vp + ex * ex / vq
+        # Rows whose centre line crosses the ellipse: |dx| <= sqrt(chi2 Sigma_xx).
+        ext_x = math.sqrt(chi2 * (vp * ex * ex + vq * ey * ey))
+        r0 = max(0, int(math.floor(half - (mx + ext_x) / res)) - 1)
+        r1 = min(n - 1, int(math.floor(half - (mx - ext_x) / res)) + 1)
+        for r in range(r0, r1 + 1):
+            gx = (half - 0.5 - r) * res - mx
+            disc = ib * ib * gx * gx - ic * (ia * gx * gx - chi2)
+            if disc < 0.0:
+                continue
+            sq = math.sqrt(disc)
+            lo = (-ib * gx - sq) / ic  # dy interval inside the ellipse on this row
+            hi = (-ib * gx + sq) / ic
+            c0 = max(0, int(math.floor(half - 0.5 - (my + hi) / res)))
+            c1 = min(n - 1, int(math.ceil(half - 0.5 - (my + lo) / res)))
+            for c in range(c0, c1 + 1):
+                gy = (half - 0.5 - c) * res - my
+                d2 = ia * gx * gx + 2.0 * ib * gx * gy + ic * gy * gy
+                if d2 < best[r, c]:
+                    best[r, c] = d2
+
+    @njit(cache=True, inline="always")
+    def _finish(best, out, b, n, chi2):  # pragma: no cover
+        for r in range(n):
+            for c in range(n):
+                d2 = best[r, c]
+                out[b, r, c] = math.exp(-0.5 * d2) if d2 <= chi2 else 0.0
+
     @njit(parallel=True, cache=True)
     def _raster_kernel(mu, e_par, var_par, var_perp, valid, n, res, chi2, out):  # pragma: no cover
         n_env, n_trk, n_t = mu.shape[0], mu.shape[1], mu.shape[2]
-        half = n / 2.0
         for b in prange(n_env):
             best = np.full((n, n), np.inf)
             for m in range(n_trk):
                 if not valid[b, m]:
                     continue
-                ex = e_par[b, m, 0]
-                ey = e_par[b, m, 1]
                 for t in range(n_t):
-                    mx = mu[b, m, t, 0]
-                    my = mu[b, m, t, 1]
-                    vp = var_par[b, m, t]
-                    vq = var_perp[b, m, t]
-                    # Inverse covariance in (x, y): B diag(1/vp, 1/vq) B^T.
-                    ia = ex * ex / vp + ey * ey / vq
-                    ib = ex * ey * (1.0 / vp - 1.0 / vq)
-                    ic = ey * ey / vp + ex * ex / vq
-                    # Rows whose centre line crosses the ellipse: |dx| <= sqrt(chi2 Sigma_xx).
-                    ext_x = math.sqrt(chi2 * (vp * ex * ex + vq * ey * ey))
-                    r0 = max(0, int(math.floor(half - (mx + ext_x) / res)) - 1)
-                    r1 = min(n - 1, int(math.floor(half - (mx - ext_x) / res)) + 1)
-                    for r in range(r0, r1 + 1):
-                        gx = (half - 0.5 - r) * res - mx
-                        disc = ib * ib * gx * gx - ic * (ia * gx * gx - chi2)
-                        if disc < 0.0:
-                            continue
-                        sq = math.sqrt(disc)
-                        lo = (-ib * gx - sq) / ic  # dy interval inside the ellipse on this row
-                        hi = (-ib * gx + sq) / ic
-                        c0 = max(0, int(math.floor(half - 0.5 - (my + hi) / res)))
-                        c1 = min(n - 1, int(math.ceil(half - 0.5 - (my + lo) / res)))
-                        for c in range(c0, c1 + 1):
-                            gy = (half - 0.5 - c) * res - my
-                            d2 = ia * gx * gx + 2.0 * ib * gx * gy + ic * gy * gy
-                            if d2 < best[r, c]:
-                                best[r, c] = d2
-            for r in range(n):
-                for c in range(n):
-                    d2 = best[r, c]
-                    out[b, r, c] = math.exp(-0.5 * d2) if d2 <= chi2 else 0.0
+                    _splat(
+                        best,
+                        mu[b, m, t, 0],
+                        mu[b, m, t, 1],
+                        e_par[b, m, 0],
+                        e_par[b, m, 1],
+                        var_par[b, m, t],
+                        var_perp[b, m, t],
+                        n,
+                        res,
+                        chi2,
+                    )
+            _finish(best, out, b, n, chi2)
+
+    @njit(parallel=True, cache=True)
+    def _dugm_kernel(mean, cov, valid, taus, prm, n, res, out):  # pragma: no cover
+        """predict() and rasterize() fused: the same equations, evaluated per track and tau in place."""
+        cap, iso_v, sig_a, eps, lmin, chi2 = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+        n_env, n_trk = mean.shape[0], mean.shape[1]
+        for b in prange(n_env):
+            best = np.full((n, n), np.inf)
+            for m in range(n_trk):
+                if not valid[b, m]:
+                    continue
+                px, py, vx, vy = mean[b, m, 0], mean[b, m, 1], mean[b, m, 2], mean[b, m, 3]
+                sp = math.sqrt(vx * vx + vy * vy)
+                k = min(1.0, cap / max(sp, 1e-9))
+                if sp < iso_v:
+                    ex, ey = 1.0, 0.0
+                    sa_p, sa_q, sv_p, sv_q, lm_p, lm_q = prm[12], prm[12], prm[13], prm[13], prm[14], prm[14]
+                else:
+                    ex, ey = vx / max(sp, 1e-9), vy / max(sp, 1e-9)
+                    sa_p, sa_q, sv_p, sv_q, lm_p, lm_q = prm[6], prm[7], prm[8], prm[9], prm[10], prm[11]
+                qx, qy = -ey, ex
+                # T_v = sqrt(sv_p) e e^T + sqrt(sv_q) q q^T (symmetric)
+                a_p, a_q = math.sqrt(sv_p), math.sqrt(sv_q)
+                t00 = a_p * ex * ex + a_q * qx * qx
+                t01 = a_p * ex * ey + a_q * qx * qy
+                t11 = a_p * ey * ey + a_q * qy * qy
+                c = cov[b, m]
+                # P_pv T^T (T symmetric): rows x, y
+                pv00 = c[0, 2] * t00 + c[0, 3] * t01
+                pv01 = c[0, 2] * t01 + c[0, 3] * t11
+                pv10 = c[1, 2] * t00 + c[1, 3] * t01
+                pv11 = c[1, 2] * t01 + c[1, 3] * t11
+                # T P_vv T
+                w00 = t00 * c[2, 2] + t01 * c[3, 2]
+                w01 = t00 * c[2, 3] + t01 * c[3, 3]
+                w10 = t01 * c[2, 2] + t11 * c[3, 2]
+                w11 = t01 * c[2, 3] + t11 * c[3, 3]
+                vv00 = w00 * t00 + w01 * t01
+                vv01 = w00 * t01 + w01 * t11
+                vv11 = w10 * t01 + w11 * t11
+                for ti in range(taus.shape[0]):
+                    tau = taus[ti]
+                    p00 = c[0, 0] + tau * 2.0 * pv00 + tau * tau * vv00
+                    p01 = c[0, 1] + tau * (pv01 + pv10) + tau * tau * vv01
+                    p11 = c[1, 1] + tau * 2.0 * pv11 + tau * tau * vv11
+                    acc = 0.25 * sig_a * sig_a * tau**4
+                    vp = ex * ex * p00 + 2.0 * ex * ey * p01 + ey * ey * p11 + acc * sa_p * sa_p + eps
+                    vq = qx * qx * p00 + 2.0 * qx * qy * p01 + qy * qy * p11 + acc * sa_q * sa_q + eps
+                    vp = min(max(vp, lmin), lm_p)
+                    vq = min(max(vq, lmin), lm_q)
+                    _splat(best, px + tau * k * vx, py + tau * k * vy, ex, ey, vp, vq, n, res, chi2)
+            _finish(best, out, b, n, chi2)
 
 
 def rasterize(g: Gaussians, grid: GridConfig, chi2_max: float, backend: str = "auto") -> torch.Tensor:
@@ -220,3 +286,53 @@ def rasterize_centres(mu: torch.Tensor, valid: torch.Tensor, grid: GridConfig) -
     out = torch.zeros(b, n * n, dtype=torch.float32, device=mu.device)
     out.scatter_reduce_(1, flat, keep.reshape(b, -1).float(), reduce="amax")
     return out.reshape(b, n, n)
+
+
+def dugm_map(
+    mean: torch.Tensor,
+    cov: torch.Tensor,
+    valid: torch.Tensor,
+    cfg: PredictionConfig,
+    grid: GridConfig,
+    backend: str = "auto",
+) -> torch.Tensor:
+    """D_t [B, N, N] float32 for DUGM: the fused numba kernel on CPU, else :func:`predict` + :func:`rasterize`."""
+    use_numba = backend == "numba" or (backend == "auto" and NUMBA and mean.device.type == "cpu")
+    if not use_numba:
+        return rasterize(predict(mean, cov, valid, cfg), grid, cfg.chi2_max, "torch")
+    if not NUMBA:
+        raise RuntimeError("observation backend 'numba' requested but numba is not installed")
+    sa_i, sv_i, lm_i = cfg.isotropic
+    prm = np.array(
+        [
+            cfg.speed_cap,
+            cfg.isotropic_speed,
+            cfg.sigma_a,
+            cfg.eps,
+            cfg.lambda_min,
+            cfg.chi2_max,
+            cfg.s_a[0],
+            cfg.s_a[1],
+            cfg.s_v[0],
+            cfg.s_v[1],
+            cfg.lambda_max[0],
+            cfg.lambda_max[1],
+            sa_i,
+            sv_i,
+            lm_i,
+        ],
+        dtype=np.float64,
+    )
+    b, n = mean.shape[0], grid.size
+    out = np.empty((b, n, n), dtype=np.float32)
+    _dugm_kernel(
+        mean.detach().to(torch.float64).contiguous().numpy(),
+        cov.detach().to(torch.float64).contiguous().numpy(),
+        valid.contiguous().numpy(),
+        np.asarray(cfg.taus, dtype=np.float64),
+        prm,
+        n,
+        float(grid.resolution),
+        out,
+    )
+    return torch.from_numpy(out)

@@ -31,6 +31,16 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 
 if AVAILABLE:
 
+    @njit(cache=True, inline="always")
+    def _seg_offset(px, py, seg, b, s):  # pragma: no cover
+        """p minus its closest point on segment ``seg[b, s]`` (x1, y1, x2, y2)."""
+        ax = seg[b, s, 0]
+        ay = seg[b, s, 1]
+        ex = seg[b, s, 2] - ax
+        ey = seg[b, s, 3] - ay
+        u = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / max(ex * ex + ey * ey, 1e-9)))
+        return px - ax - u * ex, py - ay - u * ey
+
     @njit(parallel=True, cache=True)
     def _raycast_kernel(ox, oy, heading, num_beams, seg, seg_mask, circ, circ_mask, max_range, out):  # pragma: no cover
         n_env = ox.shape[0]
@@ -134,14 +144,7 @@ if AVAILABLE:
                     for s in range(seg.shape[1]):
                         if not seg_mask[b, s]:
                             continue
-                        ax = seg[b, s, 0]
-                        ay = seg[b, s, 1]
-                        ex = seg[b, s, 2] - ax
-                        ey = seg[b, s, 3] - ay
-                        len2 = max(ex * ex + ey * ey, 1e-9)
-                        u = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / len2))
-                        dx = px - ax - u * ex
-                        dy = py - ay - u * ey
+                        dx, dy = _seg_offset(px, py, seg, b, s)
                         d = math.sqrt(dx * dx + dy * dy)
                         if d < best:
                             best = d
@@ -166,14 +169,7 @@ if AVAILABLE:
             for s in range(seg.shape[1]):
                 if not seg_mask[b, s]:
                     continue
-                ax = seg[b, s, 0]
-                ay = seg[b, s, 1]
-                ex = seg[b, s, 2] - ax
-                ey = seg[b, s, 3] - ay
-                len2 = max(ex * ex + ey * ey, 1e-9)
-                u = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / len2))
-                dx = px - ax - u * ex
-                dy = py - ay - u * ey
+                dx, dy = _seg_offset(px, py, seg, b, s)
                 d = math.sqrt(dx * dx + dy * dy)
                 if d < r:
                     f = (r - d) / max(d, 1e-6)
@@ -431,14 +427,7 @@ if AVAILABLE:
                 for k in range(seg.shape[1]):
                     if not seg_mask[b, k]:
                         continue
-                    sx = seg[b, k, 0]
-                    sy = seg[b, k, 1]
-                    gx = seg[b, k, 2] - sx
-                    gy = seg[b, k, 3] - sy
-                    len2 = max(gx * gx + gy * gy, 1e-9)
-                    u = min(1.0, max(0.0, ((px - sx) * gx + (py - sy) * gy) / len2))
-                    dx = px - sx - u * gx
-                    dy = py - sy - u * gy
+                    dx, dy = _seg_offset(px, py, seg, b, k)
                     d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
                     m = a_w * math.exp((r_i - d) / b_w)
                     fx, fy = _slide(dx / d, dy / d, ex, ey, sl)

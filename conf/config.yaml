@@ -2,14 +2,20 @@
 defaults:
   - env: corridor
   - observation: dugm
+  - perception: tracker
+  - model: grid_scalar
   - stage: demo
   - logger: csv
   - _self_
+  # Presets that override only deltas (conf/experiment/, `# @package _global_`): experiment=quick
+  - experiment: null
 
 seed: 0
 device: cpu
 # Where a stage writes its artifacts. Hydra's own run dir (names its overrides) is the default.
 run_dir: ${hydra:runtime.output_dir}
+# A run directory to continue from its latest checkpoint (stages that train: stage=nominal resume=<run_dir>).
+resume: null
 
 hydra:
   job:

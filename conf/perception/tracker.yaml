@@ -1,0 +1,54 @@
+# LiDAR tracker (dugmr.perception.Tracker): every field of dugmr.perception.config.TrackerConfig, with its
+# default. Each value is validated on load (a wrong name or range fails with the field's name); the
+# docstrings in src/dugmr/perception/config.py and docs/tracking.md give the reason for each value (the noise
+# values were tuned with scripts/eval_tracking.py). tests/test_perception_config.py keeps this file equal to
+# the dataclass defaults. Build with dugmr.perception.tracker_config(OmegaConf.to_container(cfg.perception)).
+max_tracks: 16
+max_clusters: 24
+num_beams: 360
+range_max: 8.0
+dt: 0.1
+backend: auto
+clustering:
+  lambda_deg: 20.0
+  sigma_r: 0.02
+  min_break: 0.1
+  max_gap_beams: 1
+  min_points: 3
+  max_points: 200
+  min_width: 0.05
+  max_width: 0.75
+  straight_abs: 0.03
+  straight_rel: 0.12
+  straight_min_width: 0.25
+  radius_min: 0.15
+  radius_max: 0.3
+  fit_radius: 0.24
+  fit_iters: 3
+kalman:
+  accel_std: 0.6
+  meas_std: 0.02
+  meas_std_per_m: 0.003
+  init_pos_std: 0.0
+  init_vel_std: 0.6
+association:
+  gate_chi2: 13.8
+  gate_max_dist: 1.0
+  method: greedy
+  birth_hits: 2
+  max_misses: 10
+  birth_min_dist: 0.35
+  require_motion: true
+  motion_grace: 3.0
+  unproven_max_misses: 0
+  moving_dist: 0.3
+  moving_speed: 0.2
+  moving_chi2: 13.8
+static_map:
+  enabled: true
+  resolution: 0.2
+  size: 64
+  gap: 0.5
+  persist: 1.0
+  keep: 5.0
+  fraction: 0.5

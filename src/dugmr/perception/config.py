@@ -1,0 +1,254 @@
+"""Typed, validated configuration of the LiDAR tracker (clustering, association, Kalman filter).
+
+Same conventions as :mod:`dugmr.sim.config`: every constant the tracker uses lives here with the reason for
+its value; :func:`tracker_config` builds a :class:`TrackerConfig` from a plain mapping (a Hydra
+``perception`` node), rejecting unknown fields and out-of-range values with a message that names the field.
+The noise values were tuned with ``scripts/eval_tracking.py`` until the normalized estimation error squared
+(NEES) of position and velocity was honest; ``docs/tracking.md`` records the measurement.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from dugmr.sim.config import ConfigError, check_range, from_dict
+
+
+@dataclass
+class ClusterConfig:
+    """Segmentation of one scan into clusters and the filters that keep pedestrian-like ones.
+
+    Two consecutive valid returns (skipping at most ``max_gap_beams`` invalid beams between them) belong to
+    the same cluster when their points are closer than the adaptive breakpoint threshold of Borges and Aldon
+    (2004), ``D = r sin(dphi) / sin(lambda - dphi) + 3 sigma_r``, with ``r`` the nearer range, ``dphi`` the
+    angle between the two beams and ``lambda`` the smallest incidence angle at which a surface still counts
+    as continuous; ``min_break`` floors ``D`` so that range noise alone never splits a cluster.
+    """
+
+    lambda_deg: float = 20.0  # deg, incidence angle of the breakpoint detector (10 merged too many; 20 tuned)
+    sigma_r: float = 0.02  # m, range noise std assumed by the detector (the simulator draws 0.005-0.02)
+    min_break: float = 0.10  # m, the threshold never drops below this
+    max_gap_beams: int = 1  # invalid beams a cluster may bridge (a dropout inside a pedestrian)
+    min_points: int = 3  # fewer returns cannot tell an arc from a line
+    max_points: int = 200  # a pedestrian 0.35 m away spans ~90 beams; more than this is a wall
+    min_width: float = 0.05  # m, chord from the first to the last point
+    max_width: float = 0.75  # m, a pedestrian's diameter (<= 0.56 m) plus noise and a partial neighbour
+    # Walls and box faces are straight: the largest distance of a point from the chord must exceed
+    # ``straight_abs`` and ``straight_rel`` times the chord. A pedestrian's visible arc is near a semicircle
+    # (sagitta ~ half the chord); a line's deviation is noise (3 sigma ~ 0.06 m at the noisiest).
+    # Below ``straight_min_width`` the test is skipped: a partial view of a pedestrian (an arc of chord w has
+    # sagitta ~ w^2 / (8 rho), under 0.02 m for w < 0.25 m) is as straight as a wall within the range noise.
+    straight_abs: float = 0.03  # m
+    straight_rel: float = 0.12
+    straight_min_width: float = 0.25  # m
+    # Centre of a kept cluster. First guess: the visible arc's centroid lies in front of the body's centre
+    # (for returns uniform across a circle of radius rho the mean depth is pi rho / 4 nearer), so the
+    # centroid is pushed back along its bearing by ``pi / 4 * clip(chord / 2, radius_min, radius_max)``.
+    # Then ``fit_iters`` Gauss-Newton steps fit a circle of radius ``fit_radius`` to the returns (a
+    # partial view's chord says little about the body's size; a fixed radius does not care). A fit that
+    # moves farther than ``fit_radius`` from the guess has diverged and is discarded. On the simulator's
+    # pedestrians (radius 0.20-0.28 m) the fit halves the centre error (RMSE 0.072 -> 0.031 m).
+    radius_min: float = 0.15  # m
+    radius_max: float = 0.30  # m
+    fit_radius: float = 0.24  # m, middle of the simulator's pedestrian radii
+    fit_iters: int = 3
+
+    def validate(self) -> None:
+        check_range("clustering.lambda_deg", self.lambda_deg, 1.0, 89.0)
+        check_range("clustering.sigma_r", self.sigma_r, 0.0, 1.0)
+        check_range("clustering.min_break", self.min_break, 0.0, 5.0)
+        if not 0 <= self.max_gap_beams <= 16:
+            raise ConfigError(f"clustering.max_gap_beams={self.max_gap_beams} is outside the allowed range [0, 16]")
+        if not 1 <= self.min_points <= self.max_points:
+            raise ConfigError(
+                f"clustering.min_points={self.min_points} must satisfy 1 <= min_points <= "
+                f"clustering.max_points={self.max_points}"
+            )
+        check_range("clustering.min_width", self.min_width, 0.0, 10.0)
+        check_range("clustering.max_width", self.max_width, self.min_width, 10.0, lo_open=True)
+        check_range("clustering.straight_abs", self.straight_abs, 0.0, 1.0)
+        check_range("clustering.straight_rel", self.straight_rel, 0.0, 1.0)
+        check_range("clustering.straight_min_width", self.straight_min_width, 0.0, 10.0)
+        check_range("clustering.radius_min", self.radius_min, 0.0, 2.0)
+        check_range("clustering.radius_max", self.radius_max, self.radius_min, 2.0)
+        check_range("clustering.fit_radius", self.fit_radius, 0.0, 2.0, lo_open=True)
+        if not 0 <= self.fit_iters <= 20:
+            raise ConfigError(f"clustering.fit_iters={self.fit_iters} is outside the allowed range [0, 20]")
+
+
+@dataclass
+class KalmanConfig:
+    """Constant-velocity Kalman filter on (x, y, vx, vy) in the odometry frame.
+
+    Process noise is discrete white acceleration (Bar-Shalom, Li and Kirubarajan 2001, sec. 6.3.3):
+    ``Q = accel_std^2 G G^T`` per axis with ``G = [dt^2 / 2, dt]``, the same form as the acceleration prior
+    of the paper's Eq. dugm-directional-variance. Measurement noise on a cluster centre is isotropic with
+    ``std = meas_std + meas_std_per_m * range``: beam spacing, the centre-offset correction and partial
+    views all grow with range.
+    """
+
+    # Tuned with scripts/eval_tracking.py (docs/tracking.md): with the circle fit the centre error is
+    # ~0.03 m RMS, and these values give a mean position NEES of ~2.2 (2 dof) and a velocity NEES of ~1.1.
+    # Lower accel_std lags behind the social-force pedestrians' turns and starts (velocity RMSE up);
+    # higher makes the velocity covariance pessimistic (NEES 0.4 at 1.0 m/s^2).
+    accel_std: float = 0.6  # m/s^2
+    meas_std: float = 0.02  # m
+    meas_std_per_m: float = 0.003  # m per m of range
+    init_pos_std: float = 0.0  # m, added to the measurement std of the birth cluster
+    init_vel_std: float = 0.6  # m/s, a newborn track's velocity prior (pedestrians walk 0.3-1.2 m/s)
+
+    def validate(self) -> None:
+        check_range("kalman.accel_std", self.accel_std, 0.0, 100.0, lo_open=True)
+        check_range("kalman.meas_std", self.meas_std, 0.0, 10.0, lo_open=True)
+        check_range("kalman.meas_std_per_m", self.meas_std_per_m, 0.0, 1.0)
+        check_range("kalman.init_pos_std", self.init_pos_std, 0.0, 10.0)
+        check_range("kalman.init_vel_std", self.init_vel_std, 0.0, 100.0, lo_open=True)
+
+
+@dataclass
+class AssociationConfig:
+    """Gated assignment of clusters to tracks and the track life cycle."""
+
+    # chi^2 quantile for 2 degrees of freedom: 13.8 is the 0.999 quantile; the gate must not reject
+    # a correct cluster when the NEES is honest, and the Euclidean cap keeps a coasting track's growing
+    # covariance from swallowing a distant cluster.
+    gate_chi2: float = 13.8
+    gate_max_dist: float = 1.0  # m
+    method: Literal["greedy", "hungarian"] = "greedy"  # hungarian (scipy, per env) is the reference
+    # n: consecutive hits that confirm a tentative track. 2 rather than 3: the static map and the motion
+    # rule already keep furniture and wall fragments out of the reported tracks; 3 cost 2-3 % recall.
+    birth_hits: int = 2
+    # m: consecutive misses that delete a confirmed track; 1 s of coasting at 10 Hz. 2 s gained 2 % recall
+    # and lost 3 % precision: a constant-velocity prediction walks through walls within 2 s.
+    max_misses: int = 10
+    birth_min_dist: float = 0.35  # m, no new track this close to an existing one (a split cluster)
+    # Static round furniture and box corners are pedestrian-sized and pedestrian-shaped: only motion, or
+    # the static map's memory of persistent returns, tells them apart. With ``require_motion`` a confirmed
+    # track is reported (``valid``) once it has shown motion, and before that ("unproven") only while its
+    # cluster is not static-looking (StaticMapConfig), it is younger than ``motion_grace`` and it is not
+    # coasting. Motion is latched once the filtered position has moved ``moving_dist`` from the birth point,
+    # or the speed exceeds ``moving_speed`` with ``moving_chi2`` significance against the velocity
+    # covariance, on a cluster that is not static-looking. Without the static map a grace of 1 s gave
+    # recall 0.89 / precision 0.88, no grace 0.78 / 0.95: waiting for motion costs recall, trusting shape
+    # costs precision; the map gives both (docs/tracking.md).
+    require_motion: bool = True
+    motion_grace: float = 3.0  # s, bounds how long an object the map never proves static is reported
+    # An unproven track (no motion latched) is reported only while its misses are at most this: a track
+    # that has never moved and lost its cluster is most likely a wall fragment that has vanished.
+    unproven_max_misses: int = 0
+    moving_dist: float = 0.30  # m
+    moving_speed: float = 0.20  # m/s
+    moving_chi2: float = 13.8
+
+    def validate(self) -> None:
+        check_range("association.gate_chi2", self.gate_chi2, 0.0, 1e6, lo_open=True)
+        check_range("association.gate_max_dist", self.gate_max_dist, 0.0, 100.0, lo_open=True)
+        if self.method not in ("greedy", "hungarian"):
+            raise ConfigError(f"association.method={self.method!r} must be one of greedy, hungarian")
+        if not 1 <= self.birth_hits <= 1000:
+            raise ConfigError(f"association.birth_hits={self.birth_hits} is outside the allowed range [1, 1000]")
+        if not 1 <= self.max_misses <= 10000:
+            raise ConfigError(f"association.max_misses={self.max_misses} is outside the allowed range [1, 10000]")
+        check_range("association.birth_min_dist", self.birth_min_dist, 0.0, 10.0)
+        check_range("association.motion_grace", self.motion_grace, 0.0, 1e6)
+        if not 0 <= self.unproven_max_misses <= 10000:
+            raise ConfigError(
+                f"association.unproven_max_misses={self.unproven_max_misses} is outside the allowed range [0, 10000]"
+            )
+        check_range("association.moving_dist", self.moving_dist, 0.0, 100.0)
+        check_range("association.moving_speed", self.moving_speed, 0.0, 100.0)
+        check_range("association.moving_chi2", self.moving_chi2, 0.0, 1e6)
+
+
+@dataclass
+class StaticMapConfig:
+    """Memory of where returns have persisted, to tell static objects from pedestrians at first sight.
+
+    A periodic grid in the odometry frame (``size`` x ``size`` cells of ``resolution``; a point maps to
+    cell ``floor(x / resolution) mod size``, so no map bounds are needed). Per cell: the tick of the first
+    return of its current run (a run ends when no return falls in the cell for more than ``gap`` seconds),
+    of its last return, and of its last return while proven static. A cell is proven static when its run
+    has lasted ``persist`` seconds (a walking pedestrian's surface leaves a cell within
+    ``resolution / speed``, 0.2-0.7 s; furniture never does), and stays flagged while it keeps receiving
+    returns no more than ``keep`` seconds apart, so furniture that reappears after an occlusion is
+    recognised at once. A cluster is static-looking when at least ``fraction`` of its returns fall in
+    flagged cells; such a cluster neither latches a track's motion flag nor lets an unproven track be
+    reported.
+    """
+
+    enabled: bool = True
+    # 0.2 m x 64 cells: a 12.8 m period in 48 KB per environment. The map is the largest state, and its
+    # cache misses are a large part of the tracker's cost at B=64: 128 cells (192 KB each) measured the
+    # same recall and precision, 0.25 m cells cost 1 % recall (a slow pedestrian stays longer in a cell).
+    # Two returns alias only when 12.8 m apart along x or y, both within the 8 m range: on opposite sides.
+    resolution: float = 0.2  # m
+    size: int = 64  # cells per side, a power of two
+    gap: float = 0.5  # s, dropouts and noise may skip a few scans without ending a run
+    persist: float = 1.0  # s
+    keep: float = 5.0  # s
+    fraction: float = 0.5
+
+    def validate(self) -> None:
+        check_range("static_map.resolution", self.resolution, 0.0, 10.0, lo_open=True)
+        if self.size < 8 or self.size > 4096 or self.size & (self.size - 1):
+            raise ConfigError(f"static_map.size={self.size} must be a power of two in [8, 4096]")
+        check_range("static_map.gap", self.gap, 0.0, 1e6)
+        check_range("static_map.persist", self.persist, 0.0, 1e6)
+        check_range("static_map.keep", self.keep, 0.0, 1e6)
+        check_range("static_map.fraction", self.fraction, 0.0, 1.0)
+
+
+@dataclass
+class TrackerConfig:
+    """Everything :class:`dugmr.perception.transform.Tracker` needs."""
+
+    max_tracks: int = 16  # M, track slots per environment (tentative and confirmed share them)
+    max_clusters: int = 24  # kept clusters per scan passed to association (nearest first beyond that)
+    num_beams: int = 360  # expected scan length (the simulator's lidar.num_beams)
+    range_max: float = 8.0  # m, returns beyond this are invalid (the simulator's lidar.range_max)
+    dt: float = 0.1  # s, prediction step; must equal the env's dt (checked when attached to an env)
+    # "auto" = numba on CPU when installed; "torch" = the pure-torch reference (any device).
+    backend: Literal["auto", "torch", "numba"] = "auto"
+    clustering: ClusterConfig = field(default_factory=ClusterConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    association: AssociationConfig = field(default_factory=AssociationConfig)
+    static_map: StaticMapConfig = field(default_factory=StaticMapConfig)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        if not 1 <= self.max_tracks <= 1024:
+            raise ConfigError(f"max_tracks={self.max_tracks} is outside the allowed range [1, 1024]")
+        if not 1 <= self.max_clusters <= 4096:
+            raise ConfigError(f"max_clusters={self.max_clusters} is outside the allowed range [1, 4096]")
+        if not 8 <= self.num_beams <= 4096:
+            raise ConfigError(f"num_beams={self.num_beams} is outside the allowed range [8, 4096]")
+        check_range("range_max", self.range_max, 0.0, 100.0, lo_open=True)
+        check_range("dt", self.dt, 0.0, 1.0, lo_open=True)
+        if self.backend not in ("auto", "torch", "numba"):
+            raise ConfigError(f"backend={self.backend!r} must be one of auto, torch, numba")
+        self.clustering.validate()
+        self.kalman.validate()
+        self.association.validate()
+        self.static_map.validate()
+        widest = (self.clustering.max_gap_beams + 1) * 2 * math.pi / self.num_beams
+        if math.radians(self.clustering.lambda_deg) <= widest:
+            raise ConfigError(
+                "clustering.lambda_deg must exceed the angle spanned by max_gap_beams + 1 beams "
+                f"({math.degrees((self.clustering.max_gap_beams + 1) * 2 * math.pi / self.num_beams):.2f} deg)"
+            )
+
+
+def tracker_config(data: TrackerConfig | Mapping[str, Any] | None = None, **overrides: Any) -> TrackerConfig:
+    """A validated :class:`TrackerConfig` from a config, a mapping (e.g. a Hydra node) or ``None``."""
+    if isinstance(data, TrackerConfig):
+        if not overrides:
+            return data
+        import dataclasses
+
+        data = dataclasses.asdict(data)
+    return from_dict(TrackerConfig, {**dict(data or {}), **overrides})

@@ -1,0 +1,740 @@
+"""Numba kernel of one full tracking step (clustering, prediction, greedy association, update, life cycle,
+robot-frame outputs) for CPU tensors.
+
+It computes exactly what :func:`dugmr.perception.tracking.step_torch` followed by
+:func:`dugmr.perception.tracking.robot_frame_outputs` computes, one environment per iteration (tested
+against them on simulator rollouts); the torch functions stay the definition and the path for other devices.
+The batched torch step costs a few hundred small tensor ops (~3 ms at B=16 on one core); here one
+environment is a few microseconds, which is what keeps the tracker under 0.5 ms per batched step at B=64.
+
+The kernel is serial: an environment is too little work to pay for a parallel launch, and a parallel numba
+region would compete with torch for the same OpenMP pool (see ``docs/tracking.md``).
+
+The state arrays (numpy views of :class:`~dugmr.perception.tracking.TrackState`) are updated in place.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:
+    from dugmr.perception.config import TrackerConfig
+    from dugmr.perception.tracking import Model, TrackState
+
+try:  # numba is a declared dependency, but the torch path must keep working without it.
+    from numba import njit
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    AVAILABLE = False
+
+# Layout of the float parameter vector (see params()).
+_F_NAMES = (
+    "range_max", "lambda", "sigma_r", "min_break", "min_width", "max_width", "straight_abs", "straight_rel",
+    "radius_min", "radius_max", "meas_std", "meas_std_per_m", "init_pos_std", "init_vel_std", "gate_chi2",
+    "gate_max_dist", "birth_min_dist", "moving_dist", "moving_speed", "moving_chi2", "dt", "straight_min_width",
+    "motion_grace", "fit_radius", "map_res", "map_fraction",
+)
+_I_NAMES = (
+    "max_gap_beams", "min_points", "max_points", "max_clusters", "birth_hits", "max_misses", "require_motion",
+    "fit_iters", "map_on", "map_size", "map_keep", "map_persist", "map_gap", "unproven_max_misses",
+)
+# Indices into the parameter vectors (module constants: numba folds them into the kernel).
+(_RANGE_MAX, _LAMBDA, _SIGMA_R, _MIN_BREAK, _MIN_WIDTH, _MAX_WIDTH, _STRAIGHT_ABS, _STRAIGHT_REL, _RADIUS_MIN,
+ _RADIUS_MAX, _MEAS_STD, _MEAS_STD_PER_M, _INIT_POS_STD, _INIT_VEL_STD, _GATE_CHI2, _GATE_MAX_DIST,
+ _BIRTH_MIN_DIST, _MOVING_DIST, _MOVING_SPEED, _MOVING_CHI2, _DT, _STRAIGHT_MIN_WIDTH, _MOTION_GRACE,
+ _FIT_RADIUS, _MAP_RES, _MAP_FRACTION) = range(
+    len(_F_NAMES)
+)
+(_MAX_GAP, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS, _MAP_ON,
+ _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MISSES) = range(
+    len(_I_NAMES)
+)
+
+
+def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The configuration as the kernel's float64 and int64 parameter vectors."""
+    c, k, a, sm = cfg.clustering, cfg.kalman, cfg.association, cfg.static_map
+    fv = {
+        "range_max": cfg.range_max, "lambda": math.radians(c.lambda_deg), "sigma_r": c.sigma_r,
+        "min_break": c.min_break, "min_width": c.min_width, "max_width": c.max_width,
+        "straight_abs": c.straight_abs, "straight_rel": c.straight_rel, "radius_min": c.radius_min,
+        "radius_max": c.radius_max, "meas_std": k.meas_std, "meas_std_per_m": k.meas_std_per_m,
+        "init_pos_std": k.init_pos_std, "init_vel_std": k.init_vel_std, "gate_chi2": a.gate_chi2,
+        "gate_max_dist": a.gate_max_dist, "birth_min_dist": a.birth_min_dist, "moving_dist": a.moving_dist,
+        "moving_speed": a.moving_speed, "moving_chi2": a.moving_chi2, "dt": cfg.dt,
+        "straight_min_width": c.straight_min_width, "motion_grace": a.motion_grace, "fit_radius": c.fit_radius,
+        "map_res": sm.resolution, "map_fraction": sm.fraction,
+    }
+    iv = {
+        "max_gap_beams": c.max_gap_beams, "min_points": c.min_points, "max_points": c.max_points,
+        "max_clusters": cfg.max_clusters, "birth_hits": a.birth_hits, "max_misses": a.max_misses,
+        "require_motion": int(a.require_motion), "fit_iters": c.fit_iters, "map_on": int(sm.enabled),
+        "map_size": sm.size, "map_keep": round(sm.keep / cfg.dt), "map_persist": round(sm.persist / cfg.dt),
+        "map_gap": round(sm.gap / cfg.dt), "unproven_max_misses": a.unproven_max_misses,
+    }
+    return (np.array([fv[n] for n in _F_NAMES], dtype=np.float64), np.array([iv[n] for n in _I_NAMES], dtype=np.int64))
+
+
+# Added to cell coordinates before truncation so that truncation is floor() (the tracking module's constant).
+_CELL_OFFSET = float(2**20)
+_NEVER = -(2**30)  # tracking._NEVER
+
+if AVAILABLE:
+
+    @njit(cache=True, inline="always")
+    def _starts(j, q, gap, rng, px, py, factors, max_gap, sigma_r, min_break):  # pragma: no cover
+        """Beam ``j`` starts a cluster: its predecessor ``q`` is ``gap`` beams back and not linked to it."""
+        if gap > max_gap + 1:
+            return True
+        thr = max(min(rng[j], rng[q]) * factors[gap] + 3 * sigma_r, min_break)
+        dx = px[j] - px[q]
+        dy = py[j] - py[q]
+        return dx * dx + dy * dy > thr * thr
+
+    @njit(cache=True)
+    def _cluster_one(  # pragma: no cover
+        scan, cos, sin, factors, fp, ip, c_x, c_y, c_rng, c_frac, c_valid, wf, wb, wi,
+        pose, cyaw, syaw, now, smap,
+    ):
+        """Static-map update and clusters of one scan into the K slots ``c_*`` (nearest first).
+
+        Returns the number of clusters kept. ``c_frac`` receives the fraction of each kept cluster's returns
+        in cells flagged static. ``wf`` [8, R] float, ``wb`` [3, R] bool and ``wi`` [R] int are scratch
+        buffers (allocated once per batch, not per scan).
+        """
+        r = scan.shape[0]
+        range_max, sigma_r, min_break = fp[_RANGE_MAX], fp[_SIGMA_R], fp[_MIN_BREAK]
+        min_w, max_w, s_abs, s_rel = fp[_MIN_WIDTH], fp[_MAX_WIDTH], fp[_STRAIGHT_ABS], fp[_STRAIGHT_REL]
+        rad_min, rad_max, s_minw = fp[_RADIUS_MIN], fp[_RADIUS_MAX], fp[_STRAIGHT_MIN_WIDTH]
+        rho, fit_iters = fp[_FIT_RADIUS], ip[_FIT_ITERS]
+        max_gap, min_pts, max_pts, kmax = ip[_MAX_GAP], ip[_MIN_POINTS], ip[_MAX_POINTS], ip[_MAX_CLUSTERS]
+        g, keep_steps, persist_steps, gap_steps = ip[_MAP_SIZE], ip[_MAP_KEEP], ip[_MAP_PERSIST], ip[_MAP_GAP]
+        inv_res = 1.0 / fp[_MAP_RES]
+        valid = wb[0]
+        start = wb[1]
+        flag = wb[2]
+        px = wf[0]
+        py = wf[1]
+        rng = wf[2]
+        f_x = wf[3]
+        f_y = wf[4]
+        f_r = wf[5]
+        f_fr = wf[6]
+        f_fl = wf[7]
+        members = wi
+        ox = np.float64(pose[0])
+        oy = np.float64(pose[1])
+        for k in range(c_valid.shape[0]):
+            c_valid[k] = False
+            c_x[k] = 0.0
+            c_y[k] = 0.0
+            c_rng[k] = math.inf
+            c_frac[k] = 0.0
+        # One pass: returns, static map, and cluster starts. A valid beam starts a cluster unless it is linked
+        # to its predecessor (the previous valid beam); the first valid beam's predecessor is the last one
+        # (the scan is a ring) and is settled after the loop.
+        j_first = -1
+        lastv = -1
+        n_start = 0
+        for j in range(r):
+            start[j] = False
+            v = np.float64(scan[j])
+            ok = v > 0.0 and v <= range_max  # False for NaN and inf as well
+            valid[j] = ok
+            if not ok:
+                rng[j] = 0.0
+                px[j] = 0.0
+                py[j] = 0.0
+                flag[j] = False
+                continue
+            qx = v * cos[j]
+            qy = v * sin[j]
+            rng[j] = v
+            px[j] = qx
+            py[j] = qy
+            # Static map (tracking.update_static_map): the return stamps its cell.
+            wx = ox + cyaw * qx - syaw * qy
+            wy = oy + syaw * qx + cyaw * qy
+            # floor() by truncation after a positive offset that is a multiple of g (as the reference does)
+            ix = np.int64(wx * inv_res + _CELL_OFFSET) & (g - 1)
+            iy = np.int64(wy * inv_res + _CELL_OFFSET) & (g - 1)
+            cell = iy * g + ix
+            cm = smap[cell]  # (first of the run, last, last while proven)
+            if now - cm[1] > gap_steps:
+                cm[0] = now
+            cm[1] = now
+            if now - cm[0] >= persist_steps:
+                cm[2] = now
+            flag[j] = now - cm[2] <= keep_steps
+            if lastv < 0:
+                j_first = j
+            elif _starts(j, lastv, j - lastv, rng, px, py, factors, max_gap, sigma_r, min_break):
+                start[j] = True
+                n_start += 1
+            lastv = j
+        if j_first < 0:
+            return 0
+        if _starts(j_first, lastv, j_first + r - lastv, rng, px, py, factors, max_gap, sigma_r, min_break):
+            start[j_first] = True
+            n_start += 1
+        s0 = j_first  # a ring with no break is one cluster starting at its first valid beam
+        if n_start == 0:
+            start[j_first] = True
+        else:
+            for j in range(r):
+                if start[j]:
+                    s0 = j
+                    break
+        # Walk the scan from s0; finalize a cluster at each new start and at the end. Sums run in scan order
+        # from the cluster's start, as the reference's scatter_add does.
+        ncl = 0
+        nm = 0
+        sx = 0.0
+        sy = 0.0
+        nf = 0.0
+        for o in range(r + 1):
+            j = s0 + o
+            if j >= r:
+                j -= r
+            boundary = o == r or (valid[j] and start[j])
+            if boundary and nm > 0:
+                # Finalize the cluster in members[:nm] (all valid beams, in scan order from its start).
+                cnt = nm
+                ax = px[members[0]]
+                ay = py[members[0]]
+                ex = px[members[nm - 1]] - ax
+                ey = py[members[nm - 1]] - ay
+                w = math.sqrt(ex * ex + ey * ey)
+                keep = cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w
+                if keep and w >= s_minw:  # the curvature test, only where it applies (walls skip it)
+                    bend = 0.0
+                    for t in range(nm):
+                        qx = px[members[t]] - ax
+                        qy = py[members[t]] - ay
+                        if w > 1e-9:
+                            dv = abs(qx * ey - qy * ex) / max(w, 1e-9)
+                        else:
+                            dv = math.sqrt(qx * qx + qy * qy)
+                        bend = max(bend, dv)
+                    keep = bend >= max(s_rel * w, s_abs)
+                if keep:
+                    n = max(cnt, 1.0)
+                    cx = sx / n
+                    cy = sy / n
+                    cr = max(math.sqrt(cx * cx + cy * cy), 1e-9)
+                    push = (math.pi / 4) * min(max(w / 2, rad_min), rad_max)
+                    cx = cx + push * cx / cr
+                    cy = cy + push * cy / cr
+                    f_r[ncl] = math.sqrt(cx * cx + cy * cy)  # the first guess orders the clusters
+                    # Fixed-radius circle fit (clustering.fit_circles).
+                    gx0 = cx
+                    gy0 = cy
+                    for _ in range(fit_iters):
+                        hxx = 0.0
+                        hxy = 0.0
+                        hyy = 0.0
+                        gx = 0.0
+                        gy = 0.0
+                        for t in range(nm):
+                            dx = px[members[t]] - cx
+                            dy = py[members[t]] - cy
+                            nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+                            ux = dx / nrm
+                            uy = dy / nrm
+                            res = nrm - rho
+                            hxx += ux * ux
+                            hxy += ux * uy
+                            hyy += uy * uy
+                            gx += ux * res
+                            gy += uy * res
+                        hxx += 1e-6
+                        hyy += 1e-6
+                        det = hxx * hyy - hxy * hxy
+                        cx = cx + (hyy * gx - hxy * gy) / det
+                        cy = cy + (hxx * gy - hxy * gx) / det
+                    mx = gx0 - cx
+                    my = gy0 - cy
+                    if not (math.sqrt(mx * mx + my * my) <= rho):  # diverged (or NaN): keep the guess
+                        cx = gx0
+                        cy = gy0
+                    f_x[ncl] = cx
+                    f_y[ncl] = cy
+                    f_fr[ncl] = math.sqrt(cx * cx + cy * cy)
+                    f_fl[ncl] = nf / max(cnt, 1.0)
+                    ncl += 1
+                nm = 0
+                sx = 0.0
+                sy = 0.0
+                nf = 0.0
+            if o < r and valid[j]:
+                members[nm] = j
+                nm += 1
+                sx += px[j]
+                sy += py[j]
+                if flag[j]:
+                    nf += 1.0
+        # Nearest first (stable among equal ranges: scan order).
+        order = np.argsort(f_r[:ncl], kind="mergesort")
+        nk = min(ncl, kmax)
+        for t in range(nk):
+            i = order[t]
+            c_x[t] = f_x[i]
+            c_y[t] = f_y[i]
+            c_rng[t] = f_fr[i]
+            c_frac[t] = f_fl[i]
+            c_valid[t] = True
+        return nk
+
+    @njit(cache=True)
+    def _step_kernel(  # pragma: no cover
+        first, stride,
+        scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+        smap, c_x, c_y, c_rng, c_frac, c_valid,
+        o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
+    ):
+        """Environments ``first, first + stride, ...`` (a parallel caller can split the batch); scratch
+        buffers are allocated once per call."""
+        n_env, m = alive.shape
+        kmax = c_valid.shape[1]
+        meas_std, meas_pm = fp[_MEAS_STD], fp[_MEAS_STD_PER_M]
+        init_pos, init_vel = fp[_INIT_POS_STD], fp[_INIT_VEL_STD]
+        gate, gate_d, birth_d = fp[_GATE_CHI2], fp[_GATE_MAX_DIST], fp[_BIRTH_MIN_DIST]
+        mov_d, mov_v, mov_chi2 = fp[_MOVING_DIST], fp[_MOVING_SPEED], fp[_MOVING_CHI2]
+        dt, grace = fp[_DT], fp[_MOTION_GRACE]
+        birth_hits, max_miss, req_motion = ip[_BIRTH_HITS], ip[_MAX_MISSES], ip[_REQUIRE_MOTION]
+        map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MISSES], fp[_MAP_FRACTION]
+        tmp = np.empty((4, 4))
+        cost = np.empty((m, kmax))
+        assign = np.empty(m, dtype=np.int64)
+        used = np.empty(kmax, dtype=np.bool_)
+        cand = np.empty(kmax, dtype=np.bool_)
+        live = np.empty(m, dtype=np.int64)
+        nr = scan.shape[1]
+        wf = np.empty((8, nr))
+        wb = np.empty((3, nr), dtype=np.bool_)
+        cst = np.empty(kmax, dtype=np.bool_)
+        wi = np.empty(nr, dtype=np.int64)
+        zx = np.empty(kmax)
+        zy = np.empty(kmax)
+        rv = np.empty(kmax)
+        keep = np.empty(m, dtype=np.bool_)
+        kg = np.empty((4, 2))
+        a = np.empty((4, 4))
+        for b in range(first, n_env, stride):
+            if not active[b]:
+                for k in range(kmax):
+                    c_valid[b, k] = False
+                    c_x[b, k] = 0.0
+                    c_y[b, k] = 0.0
+                    c_rng[b, k] = math.inf
+                    c_frac[b, k] = 0.0
+            else:
+                cyaw = math.cos(np.float64(pose[b, 2]))
+                syaw = math.sin(np.float64(pose[b, 2]))
+                now = tick[b] + 1
+                tick[b] = now
+                nk = _cluster_one(
+                    scan[b], cos, sin, factors, fp, ip, c_x[b], c_y[b], c_rng[b], c_frac[b], c_valid[b], wf, wb, wi,
+                    pose[b], cyaw, syaw, now, smap[b],
+                )
+                for k in range(kmax):
+                    cst[k] = map_on != 0 and c_valid[b, k] and c_frac[b, k] >= sfrac
+                # Cluster centres in the odometry frame (the robot-frame ones are returned for inspection).
+                for k in range(kmax):
+                    zx[k] = pose[b, 0] + cyaw * c_x[b, k] - syaw * c_y[b, k]
+                    zy[k] = pose[b, 1] + syaw * c_x[b, k] + cyaw * c_y[b, k]
+                    rr = c_rng[b, k] if math.isfinite(c_rng[b, k]) else 0.0
+                    sd = meas_std + meas_pm * rr
+                    rv[k] = sd * sd
+                # Predict the live tracks (empty slots stay at mean 0, covariance I, as in the reference).
+                na = 0
+                for i in range(m):
+                    if not alive[b, i]:
+                        continue
+                    live[na] = i
+                    na += 1
+                    age[b, i] += 1
+                    # x <- F x, P <- F P F^T + Q, written out for F = [[I, dt I], [0, I]].
+                    xi = x[b, i]
+                    xi[0] += dt * xi[2]
+                    xi[1] += dt * xi[3]
+                    pi = p[b, i]
+                    for c_ in range(4):
+                        pi[0, c_] += dt * pi[2, c_]
+                        pi[1, c_] += dt * pi[3, c_]
+                    for r_ in range(4):
+                        pi[r_, 0] += dt * pi[r_, 2]
+                        pi[r_, 1] += dt * pi[r_, 3]
+                        for c_ in range(4):
+                            pi[r_, c_] += qmat[r_, c_]
+                # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots).
+                for ii in range(na):
+                    i = live[ii]
+                    for k in range(nk):
+                        cost[ii, k] = math.inf
+                        y0 = zx[k] - x[b, i, 0]
+                        y1 = zy[k] - x[b, i, 1]
+                        s00 = p[b, i, 0, 0] + rv[k]
+                        s01 = p[b, i, 0, 1]
+                        s10 = p[b, i, 1, 0]
+                        s11 = p[b, i, 1, 1] + rv[k]
+                        det = s00 * s11 - s01 * s10
+                        d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
+                        if d2 <= gate and math.sqrt(y0 * y0 + y1 * y1) <= gate_d:
+                            cost[ii, k] = d2
+                # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair.
+                for i in range(m):
+                    assign[i] = -1
+                for _ in range(min(na, nk)):
+                    best = math.inf
+                    bi = -1
+                    bk = -1
+                    for ii in range(na):
+                        for k in range(nk):
+                            if cost[ii, k] < best:
+                                best = cost[ii, k]
+                                bi = ii
+                                bk = k
+                    if bi < 0:
+                        break
+                    assign[live[bi]] = bk
+                    for k in range(nk):
+                        cost[bi, k] = math.inf
+                    for ii in range(na):
+                        cost[ii, bk] = math.inf
+                # Update and life cycle.
+                for k in range(kmax):
+                    used[k] = False
+                for i in range(m):
+                    k = assign[i]
+                    matched = k >= 0
+                    if matched:
+                        used[k] = True
+                        pi = p[b, i]
+                        s00 = pi[0, 0] + rv[k]
+                        s01 = pi[0, 1]
+                        s10 = pi[1, 0]
+                        s11 = pi[1, 1] + rv[k]
+                        det = s00 * s11 - s01 * s10
+                        i00 = s11 / det
+                        i01 = -s01 / det
+                        i10 = -s10 / det
+                        i11 = s00 / det
+                        for r_ in range(4):
+                            kg[r_, 0] = pi[r_, 0] * i00 + pi[r_, 1] * i10
+                            kg[r_, 1] = pi[r_, 0] * i01 + pi[r_, 1] * i11
+                        y0 = zx[k] - x[b, i, 0]
+                        y1 = zy[k] - x[b, i, 1]
+                        for r_ in range(4):
+                            x[b, i, r_] += kg[r_, 0] * y0 + kg[r_, 1] * y1
+                        for r_ in range(4):
+                            for c_ in range(4):
+                                a[r_, c_] = 1.0 if r_ == c_ else 0.0
+                            a[r_, 0] -= kg[r_, 0]
+                            a[r_, 1] -= kg[r_, 1]
+                        for r_ in range(4):
+                            for c_ in range(4):
+                                s = 0.0
+                                for t in range(4):
+                                    s += a[r_, t] * pi[t, c_]
+                                tmp[r_, c_] = s
+                        for r_ in range(4):
+                            for c_ in range(4):
+                                s = 0.0
+                                for t in range(4):
+                                    s += tmp[r_, t] * a[c_, t]
+                                pi[r_, c_] = s + rv[k] * (kg[r_, 0] * kg[c_, 0] + kg[r_, 1] * kg[c_, 1])
+                    was_alive = alive[b, i]
+                    hits[b, i] += 1 if matched else 0
+                    if matched:
+                        streak[b, i] += 1
+                        misses[b, i] = 0
+                    else:
+                        streak[b, i] = 0
+                        misses[b, i] += 1 if was_alive else 0
+                    conf = confirmed[b, i] or (matched and streak[b, i] >= birth_hits)
+                    confirmed[b, i] = conf
+                    keep[i] = was_alive and (matched or (conf and misses[b, i] < max_miss))
+                    if matched:
+                        static[b, i] = cst[k]
+                    if matched and conf and not moving[b, i] and not cst[k]:
+                        dx = x[b, i, 0] - birth[b, i, 0]
+                        dy = x[b, i, 1] - birth[b, i, 1]
+                        vx = x[b, i, 2]
+                        vy = x[b, i, 3]
+                        pv = p[b, i]
+                        det = pv[2, 2] * pv[3, 3] - pv[2, 3] * pv[3, 2]
+                        sig = (pv[3, 3] * vx * vx - (pv[2, 3] + pv[3, 2]) * vx * vy + pv[2, 2] * vy * vy) / det
+                        if math.sqrt(dx * dx + dy * dy) >= mov_d or (
+                            math.sqrt(vx * vx + vy * vy) >= mov_v and sig >= mov_chi2
+                        ):
+                            moving[b, i] = True
+                # Births into free slots, in cluster order: unassigned clusters far from every kept track
+                # and from every nearer candidate (a split object gives one track).
+                for k in range(kmax):
+                    cand[k] = c_valid[b, k] and not used[k]
+                    if cand[k]:
+                        for i in range(m):
+                            if keep[i] and math.sqrt((zx[k] - x[b, i, 0]) ** 2 + (zy[k] - x[b, i, 1]) ** 2) < birth_d:
+                                cand[k] = False
+                                break
+                slot = 0
+                for k in range(kmax):
+                    if not cand[k]:
+                        continue
+                    dup = False
+                    for j in range(k):
+                        if cand[j] and math.sqrt((zx[k] - zx[j]) ** 2 + (zy[k] - zy[j]) ** 2) < birth_d:
+                            dup = True
+                            break
+                    if dup:
+                        continue
+                    while slot < m and keep[slot]:
+                        slot += 1
+                    if slot >= m:
+                        break
+                    i = slot
+                    slot += 1
+                    var0 = rv[k] + init_pos * init_pos
+                    x[b, i, 0] = zx[k]
+                    x[b, i, 1] = zy[k]
+                    x[b, i, 2] = 0.0
+                    x[b, i, 3] = 0.0
+                    for r_ in range(4):
+                        for c_ in range(4):
+                            p[b, i, r_, c_] = 0.0
+                    p[b, i, 0, 0] = var0
+                    p[b, i, 1, 1] = var0
+                    p[b, i, 2, 2] = init_vel * init_vel
+                    p[b, i, 3, 3] = init_vel * init_vel
+                    keep[i] = True
+                    alive[b, i] = True  # marks the newborn for the pass below
+                    confirmed[b, i] = birth_hits <= 1
+                    moving[b, i] = False
+                    hits[b, i] = 1
+                    streak[b, i] = 1
+                    misses[b, i] = 0
+                    age[b, i] = 0
+                    tid[b, i] = next_id[b]
+                    next_id[b] += 1
+                    birth[b, i, 0] = zx[k]
+                    birth[b, i, 1] = zy[k]
+                    static[b, i] = cst[k]
+                # Clear deleted slots.
+                for i in range(m):
+                    if keep[i]:
+                        alive[b, i] = True
+                        continue
+                    alive[b, i] = False
+                    confirmed[b, i] = False
+                    moving[b, i] = False
+                    static[b, i] = False
+                    hits[b, i] = 0
+                    streak[b, i] = 0
+                    misses[b, i] = 0
+                    age[b, i] = 0
+                    tid[b, i] = -1
+                    for r_ in range(4):
+                        x[b, i, r_] = 0.0
+                        for c_ in range(4):
+                            p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
+                    birth[b, i, 0] = 0.0
+                    birth[b, i, 1] = 0.0
+            # Outputs in the robot frame of this scan (every environment, stepped or not).
+            cyaw = math.cos(np.float64(pose[b, 2]))
+            syaw = math.sin(np.float64(pose[b, 2]))
+            for i in range(m):
+                young = age[b, i] * dt < grace and not static[b, i] and misses[b, i] <= unproven_miss
+                ok = alive[b, i] and confirmed[b, i] and (moving[b, i] or req_motion == 0 or young)
+                o_valid[b, i] = ok
+                o_conf[b, i] = alive[b, i] and confirmed[b, i]
+                if not ok:
+                    for r_ in range(4):
+                        o_mean[b, i, r_] = 0.0
+                        o_odom[b, i, r_] = 0.0
+                        for c_ in range(4):
+                            o_cov[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
+                    o_id[b, i] = -1
+                    o_age[b, i] = 0.0
+                    o_hits[b, i] = 0
+                    continue
+                dx = x[b, i, 0] - pose[b, 0]
+                dy = x[b, i, 1] - pose[b, 1]
+                vx = x[b, i, 2]
+                vy = x[b, i, 3]
+                o_mean[b, i, 0] = cyaw * dx + syaw * dy
+                o_mean[b, i, 1] = -syaw * dx + cyaw * dy
+                o_mean[b, i, 2] = cyaw * vx + syaw * vy
+                o_mean[b, i, 3] = -syaw * vx + cyaw * vy
+                for r_ in range(4):
+                    o_odom[b, i, r_] = x[b, i, r_]
+                # T P T^T with T = blockdiag(R(-yaw), R(-yaw)): each 2x2 block B becomes R B R^T.
+                for r0 in range(0, 4, 2):
+                    for c0 in range(0, 4, 2):
+                        b00 = p[b, i, r0, c0]
+                        b01 = p[b, i, r0, c0 + 1]
+                        b10 = p[b, i, r0 + 1, c0]
+                        b11 = p[b, i, r0 + 1, c0 + 1]
+                        t00 = cyaw * b00 + syaw * b10  # R B
+                        t01 = cyaw * b01 + syaw * b11
+                        t10 = -syaw * b00 + cyaw * b10
+                        t11 = -syaw * b01 + cyaw * b11
+                        o_cov[b, i, r0, c0] = t00 * cyaw + t01 * syaw  # (R B) R^T
+                        o_cov[b, i, r0, c0 + 1] = -t00 * syaw + t01 * cyaw
+                        o_cov[b, i, r0 + 1, c0] = t10 * cyaw + t11 * syaw
+                        o_cov[b, i, r0 + 1, c0 + 1] = -t10 * syaw + t11 * cyaw
+                o_id[b, i] = tid[b, i]
+                o_age[b, i] = age[b, i] * dt
+                o_hits[b, i] = hits[b, i]
+
+
+if AVAILABLE:
+
+    @njit(cache=True)
+    def _reset_kernel(  # pragma: no cover
+        mask, x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick, smap,
+    ):
+        """TrackState.reset_ for the environments where ``mask`` is True (the same fill values)."""
+        for b in range(mask.shape[0]):
+            if not mask[b]:
+                continue
+            for i in range(alive.shape[1]):
+                for r_ in range(4):
+                    x[b, i, r_] = 0.0
+                    for c_ in range(4):
+                        p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
+                alive[b, i] = False
+                confirmed[b, i] = False
+                moving[b, i] = False
+                hits[b, i] = 0
+                streak[b, i] = 0
+                misses[b, i] = 0
+                age[b, i] = 0
+                tid[b, i] = -1
+                birth[b, i, 0] = 0.0
+                birth[b, i, 1] = 0.0
+                static[b, i] = False
+            next_id[b] = 0
+            tick[b] = 0
+            for c in range(smap.shape[1]):
+                smap[b, c, 0] = 0
+                smap[b, c, 1] = _NEVER
+                smap[b, c, 2] = _NEVER
+
+
+def reset(arrays: tuple[np.ndarray, ...], mask: torch.Tensor | None) -> None:
+    """Reset the environments where ``mask`` [B] is True (all when None) through the state views."""
+    b = arrays[5].shape[0]
+    m = np.ones(b, dtype=np.bool_) if mask is None else mask.detach().reshape(-1).to(torch.bool).numpy()
+    _reset_kernel(m, *arrays[5:])
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    """A numpy view of a contiguous CPU tensor (the kernel writes through it)."""
+    if not t.is_contiguous():
+        raise ValueError("tracker state tensors must be contiguous")
+    return t.detach().numpy()
+
+
+_STATE_ORDER = (
+    "x", "p", "alive", "confirmed", "moving", "hits", "streak", "misses", "age", "tid", "birth", "static", "next_id",
+    "tick", "smap",
+)
+
+
+def views(state: TrackState, model: Model) -> tuple[np.ndarray, ...]:
+    """Numpy views of the model constants and the state, in the kernel's argument order.
+
+    Build once per state object and reuse (the state is updated in place, so the views stay valid): making
+    them costs more than the kernel at small batch sizes.
+    """
+    consts = (_np(model.cos), _np(model.sin), _np(model.factors), _np(model.f), _np(model.q))
+    return consts + tuple(_np(getattr(state, k)) for k in _STATE_ORDER)
+
+
+def step(
+    state: TrackState,
+    scan: torch.Tensor,
+    odom: torch.Tensor,
+    arrays: tuple[np.ndarray, ...],
+    fp: np.ndarray,
+    ip: np.ndarray,
+    active: torch.Tensor | None = None,
+) -> tuple[dict[str, torch.Tensor], tuple[np.ndarray, np.ndarray]]:
+    """Advance ``state`` (a :class:`~dugmr.perception.tracking.TrackState`) in place by one scan.
+
+    Args:
+        state: the tracker state (its tensors are updated through ``arrays``).
+        scan: ranges [B, R].
+        odom: poses [B, >=3] (x, y, yaw first).
+        arrays: ``views(state, model)``.
+        fp: float parameters (``params``).
+        ip: int parameters.
+        active: [B] bool, environments to step (all when None).
+
+    Returns:
+        The robot-frame outputs (``Tracker`` key schema) and the kept clusters (robot frame, raw arrays:
+        see :func:`clusters_dict`).
+    """
+    b, m = state.alive.shape
+    kmax = int(ip[_MAX_CLUSTERS])
+    # float32 inputs go in as they are (the kernel widens each value to float64, exactly as .double()).
+    scan_np = _input(scan)
+    pose = _input(odom)
+    act = _ONES(b) if active is None else active.detach().contiguous().numpy()
+    cos, sin, factors, fmat, qmat = arrays[:5]
+    c_xyr = np.empty((4, b, kmax))
+    c_valid = np.empty((b, kmax), dtype=np.bool_)
+    # One allocation per dtype, split into contiguous blocks (cheaper than eight at small batch sizes).
+    n = b * m
+    f = np.empty(n * 25, dtype=np.float32)
+    i = np.empty(n * 2, dtype=np.int64)
+    v = np.empty(n * 2, dtype=np.bool_)
+    out = {
+        "mean": f[: 4 * n].reshape(b, m, 4),
+        "cov": f[4 * n : 20 * n].reshape(b, m, 4, 4),
+        "valid": v[:n].reshape(b, m),
+        "id": i[:n].reshape(b, m),
+        "age": f[20 * n : 21 * n].reshape(b, m),
+        "hits": i[n:].reshape(b, m),
+        "confirmed": v[n:].reshape(b, m),
+        "mean_odom": f[21 * n :].reshape(b, m, 4),
+    }
+    args = (
+        scan_np, cos, sin, factors, pose, act, fmat, qmat, fp, ip, *arrays[5:],
+        c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid, *out.values(),
+    )
+    _step_kernel(0, 1, *args)
+    return {k: torch.from_numpy(a) for k, a in out.items()}, (c_xyr, c_valid)
+
+
+def clusters_dict(raw: tuple[np.ndarray, np.ndarray]) -> dict[str, torch.Tensor]:
+    """The kept clusters returned by :func:`step` as tensors: centre [B, K, 2], range, static_frac, valid [B, K]."""
+    c_xyr, c_valid = raw
+    c = torch.from_numpy(c_xyr)
+    return {
+        "centre": torch.stack([c[0], c[1]], dim=-1), "range": c[2], "static_frac": c[3],
+        "valid": torch.from_numpy(c_valid),
+    }
+
+
+def _input(t: torch.Tensor) -> np.ndarray:
+    t = t.detach()
+    if t.dtype not in (torch.float32, torch.float64):
+        t = t.to(torch.float64)
+    return t.contiguous().numpy()
+
+
+_ONES_CACHE: dict[int, np.ndarray] = {}
+
+
+def _ONES(b: int) -> np.ndarray:  # noqa: N802 - a cached constant
+    if b not in _ONES_CACHE:
+        _ONES_CACHE[b] = np.ones(b, dtype=np.bool_)
+    return _ONES_CACHE[b]

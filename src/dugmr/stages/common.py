@@ -1,0 +1,345 @@
+"""Helpers every learning stage shares: run directory and resume, config hash, atomic checkpoints, RNG
+state, time split, progress bar, validation evaluation and the learning-curve figure.
+
+The stage functions themselves stay top to bottom (``stages/nominal_ppo.py``); nothing here owns a loop.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+CHECKPOINT_VERSION = 1
+
+# --- run directory, config, hash ----------------------------------------------------------------------
+
+
+def resolved(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
+    """The config as plain containers with every interpolation resolved (Hydra's own nodes left out)."""
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]
+    return json.loads(json.dumps(dict(cfg)))
+
+
+def config_hash(cfg: DictConfig | Mapping[str, Any], keys: Sequence[str] = ("env", "observation", "perception", "model")) -> str:
+    """sha256 of the resolved sections that fix what a network sees and is (env, observation, tracker, model).
+
+    Two runs with the same hash produce observations of the same meaning and networks of the same shape; a
+    stage that loads another's artifact compares this hash.
+    """
+    c = resolved(cfg)
+    part = {k: c.get(k) for k in keys if c.get(k) is not None}
+    return hashlib.sha256(json.dumps(part, sort_keys=True).encode()).hexdigest()
+
+
+def _cli_overrides() -> list[str]:
+    """The command line's overrides when running under Hydra, else []."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return list(HydraConfig.get().overrides.task)
+    except (ImportError, ValueError):
+        return []
+
+
+def prepare_run(cfg: DictConfig) -> tuple[DictConfig, Path, bool]:
+    """(config, run directory, resuming) for a stage; writes ``config.yaml`` on a fresh start.
+
+    With ``resume=<run_dir>`` the run continues with the config saved there. Command-line overrides of
+    ``stage.*`` still apply (e.g. a larger ``stage.total_frames`` to extend a run); an ``observation=``
+    override that disagrees with the saved run is an error naming both.
+    """
+    resume = cfg.get("resume")
+    if not resume:
+        run_dir = Path(str(cfg.run_dir))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+        return cfg, run_dir, False
+    run_dir = Path(str(resume))
+    saved_file = run_dir / "config.yaml"
+    if not saved_file.is_file():
+        raise FileNotFoundError(f"resume={resume}: no config.yaml there (is it a run directory?)")
+    saved = OmegaConf.load(saved_file)
+    assert isinstance(saved, DictConfig)
+    overrides = _cli_overrides()
+    if any(o.split("=", 1)[0].lstrip("+~") == "observation" for o in overrides):
+        asked, had = str(cfg.observation.name), str(saved.observation.name)
+        if asked != had:
+            raise ValueError(
+                f"resume={resume}: the run was trained with observation '{had}' but observation '{asked}' "
+                "was requested; drop the observation override or start a new run"
+            )
+    for o in overrides:
+        key, _, value = o.partition("=")
+        key = key.lstrip("+")
+        if key.startswith("stage."):
+            OmegaConf.update(saved, key, OmegaConf.create({"v": _yaml_value(value)}).v, force_add=True)
+    saved.run_dir = str(run_dir)
+    saved.resume = str(run_dir)
+    OmegaConf.save(saved, saved_file, resolve=True)
+    return saved, run_dir, True
+
+
+def _yaml_value(text: str) -> Any:
+    import yaml
+
+    return yaml.safe_load(text)
+
+
+# --- checkpoints --------------------------------------------------------------------------------------
+
+
+def atomic_save(obj: Any, path: str | Path) -> Path:
+    """``torch.save`` to a temporary file in the same directory, flush, fsync, then rename over ``path``.
+
+    A ``kill -9`` at any moment leaves either the old file or the new one, never a torn one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # the rename itself survives a power cut
+    finally:
+        os.close(dir_fd)
+    return path
+
+
+def rng_state(env: EnvBase | None = None) -> dict[str, Any]:
+    """Torch, numpy, Python and (when given) the env generator's state."""
+    state: dict[str, Any] = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    base = getattr(env, "base_env", env)
+    if base is not None and hasattr(base, "_rng"):
+        state["env"] = base._rng.get_state()
+    return state
+
+
+def set_rng_state(state: Mapping[str, Any], env: EnvBase | None = None) -> None:
+    """Restore what :func:`rng_state` saved."""
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    base = getattr(env, "base_env", env)
+    if base is not None and "env" in state and hasattr(base, "_rng"):
+        base._rng.set_state(state["env"])
+
+
+def seed_everything(seed: int) -> None:
+    """Seed torch, numpy and Python's ``random``."""
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+def load_checkpoint(
+    path: str | Path, observation: str | None = None, config_hash: str | None = None, map_location: Any = "cpu"
+) -> dict[str, Any]:
+    """Load a checkpoint written by a stage and check what it was made for.
+
+    Raises:
+        ValueError: the checkpoint was trained on another observation type than ``observation`` (the message
+            names both), or its config hash differs from ``config_hash``.
+    """
+    ckpt = torch.load(path, map_location=map_location, weights_only=False)
+    had = ckpt.get("observation")
+    if observation is not None and had != observation:
+        raise ValueError(
+            f"checkpoint {path} was trained with observation '{had}', but observation '{observation}' was "
+            "requested; load it with the same observation type"
+        )
+    if config_hash is not None and ckpt.get("config_hash") != config_hash:
+        raise ValueError(
+            f"checkpoint {path} has config hash {str(ckpt.get('config_hash'))[:12]} but this config hashes to "
+            f"{config_hash[:12]}: env, observation, tracker or model settings differ"
+        )
+    return ckpt
+
+
+# --- time split ---------------------------------------------------------------------------------------
+
+
+class Timers:
+    """Accumulated wall time per named part; :meth:`wrap` instruments a bound method in place."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, float] = {}
+
+    def add(self, key: str, seconds: float) -> None:
+        self.total[key] = self.total.get(key, 0.0) + seconds
+
+    def wrap(self, obj: Any, method: str, key: str) -> None:
+        fn = getattr(obj, method)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.add(key, time.perf_counter() - t)
+
+        setattr(obj, method, timed)
+
+    def wrap_module(self, module: torch.nn.Module, key: str) -> None:
+        """Time every forward call of ``module`` (hooks, so the module stays the same object)."""
+        start: list[float] = []
+        module.register_forward_pre_hook(lambda *_: start.append(time.perf_counter()))
+        module.register_forward_hook(lambda *_: self.add(key, time.perf_counter() - start.pop()))
+
+    def pop(self) -> dict[str, float]:
+        out, self.total = self.total, {}
+        return out
+
+
+def instrument_env(env: EnvBase, timers: Timers) -> None:
+    """Time the simulator (``NavEnv`` step and reset) and each transform by its ``timer_key``/class name."""
+    base = getattr(env, "base_env", env)
+    timers.wrap(base, "_step", "sim")
+    timers.wrap(base, "_reset", "sim")
+    transform = getattr(env, "transform", None)
+    for t in getattr(transform, "transforms", [transform] if transform is not None else []):
+        name = type(t).__name__
+        key = "tracker" if name == "Tracker" else "observation" if hasattr(t, "compute") else "transforms"
+        for method in ("_step", "_reset"):
+            timers.wrap(t, method, key)
+
+
+# --- progress -----------------------------------------------------------------------------------------
+
+
+class Progress:
+    """Terminal progress bar: frames, frames/s, recent SR/CR, ETA (tqdm; one line per interval off a TTY)."""
+
+    def __init__(self, total: int, initial: int = 0, enabled: bool = True, interval_s: float = 30.0) -> None:
+        from tqdm import tqdm
+
+        tty = sys.stderr.isatty()
+        self.bar = tqdm(
+            total=total,
+            initial=initial,
+            unit="f",
+            unit_scale=True,
+            disable=not enabled,
+            dynamic_ncols=True,
+            mininterval=0.5 if tty else interval_s,
+            smoothing=0.1,
+            file=sys.stderr,
+        )
+
+    def update(self, frames: int, **postfix: Any) -> None:
+        self.bar.set_postfix({k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in postfix.items()}, refresh=False)
+        self.bar.update(frames)
+
+    def write(self, text: str) -> None:
+        self.bar.write(text, file=sys.stderr)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+# --- validation ---------------------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def evaluate(policy: Callable[[TensorDictBase], TensorDictBase], env: EnvBase, seed: int, max_steps: int) -> dict[str, float]:
+    """SR, CR, TR and mean successful speed of the deterministic policy on a fixed set of procedural tasks.
+
+    The task set is the env's first episode in each of its ``B`` environments after seeding with ``seed``:
+    the same ``B`` tasks every time (same worlds, starts, goals, pedestrians, sensor noise stream for a
+    given policy). Environments that finish wait (they keep stepping, outcome frozen) until all are done or
+    ``max_steps`` steps have passed.
+    """
+    env.set_seed(int(seed))
+    td = env.reset()
+    b = int(env.batch_size[0])
+    outcome = torch.zeros(b, dtype=torch.long)  # 0 running, 1 success, 2 collision, 3 timeout
+    speed_sum = torch.zeros(b)
+    steps = torch.zeros(b)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(int(max_steps)):
+            td = env.step(policy(td))
+            nxt = td["next"]
+            running = outcome == 0
+            speed_sum += torch.where(running, nxt["odom"][:, 3], torch.zeros(b))
+            steps += running.float()
+            s, c, t = (nxt[k].reshape(b) for k in ("success", "collision", "timeout"))
+            d = nxt["done"].reshape(b)
+            new = running & d
+            outcome = torch.where(new & s, 1, torch.where(new & c, 2, torch.where(new & (t | ~(s | c)), 3, outcome)))
+            if bool((outcome > 0).all()):
+                break
+            td = env.step_mdp(td)
+    outcome = torch.where(outcome == 0, 3, outcome)  # still running at the cap counts as a timeout
+    succ = outcome == 1
+    speeds = speed_sum[succ] / steps[succ].clamp(min=1)
+    return {
+        "eval/SR": float(succ.float().mean()),
+        "eval/CR": float((outcome == 2).float().mean()),
+        "eval/TR": float((outcome == 3).float().mean()),
+        "eval/speed": float(speeds.mean()) if bool(succ.any()) else float("nan"),
+        "eval/episode_steps": float(steps.mean()),
+        "eval/episodes": float(b),
+    }
+
+
+# --- learning curve -----------------------------------------------------------------------------------
+
+
+def plot_curves(rows: Sequence[Mapping[str, Any]], path: str | Path, title: str = "") -> Path | None:
+    """Learning curve PNG from logged rows: train SR/CR and return, eval SR/CR/TR, against frames."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def series(key: str) -> tuple[list[float], list[float]]:
+        pts = [(r["frames"], r[key]) for r in rows if r.get(key) is not None and r.get("frames") is not None]
+        return [p[0] for p in pts], [p[1] for p in pts]
+
+    if not rows:
+        return None
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for key, label in (("train/SR", "SR"), ("train/CR", "CR"), ("train/TR", "TR")):
+        x, y = series(key)
+        axes[0].plot(x, y, label=label)
+    axes[0].set_title("training episodes (recent window)")
+    for key, label in (("eval/SR", "SR"), ("eval/CR", "CR"), ("eval/TR", "TR")):
+        x, y = series(key)
+        axes[1].plot(x, y, marker="o", label=label)
+    axes[1].set_title("validation (deterministic policy)")
+    for ax in axes[:2]:
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(loc="best")
+    x, y = series("train/episode_return")
+    axes[2].plot(x, y)
+    axes[2].set_title("episode return (recent window)")
+    for ax in axes:
+        ax.set_xlabel("env frames")
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,108 @@
+"""Scan clustering: breakpoints, invalid returns, filters, centre estimate, torch == numba."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from dugmr.perception import TrackerConfig, tracker_config
+from dugmr.perception.clustering import cluster_scan, valid_beams
+from dugmr.perception.synthetic import scan_of
+
+CFG = TrackerConfig()
+WALLS = [(-6.0, -1.5, 6.0, -1.5), (-6.0, 1.5, 6.0, 1.5)]  # a 3 m corridor along x
+
+
+def _clusters(scan: torch.Tensor):
+    return cluster_scan(scan[None], CFG.clustering, CFG.range_max, CFG.max_clusters)
+
+
+def test_pedestrian_kept_walls_dropped():
+    scan = scan_of((0.0, 0.0, 0.0), circles=[(2.5, 0.4, 0.24)], segments=WALLS)
+    c = _clusters(scan)
+    assert int(c.valid.sum()) == 1
+    # The fixed-radius circle fit recovers the centre of a pedestrian-sized circle.
+    assert torch.linalg.vector_norm(c.centre[0, 0] - torch.tensor([2.5, 0.4], dtype=torch.float64)) < 0.01
+
+
+def test_centre_fit_on_a_partial_view():
+    # A small post in front hides half of the pedestrian: the centroid of the visible arc is far off, the
+    # fixed-radius circle fit is not.
+    scan = scan_of((0.0, 0.0, 0.0), circles=[(3.0, 0.0, 0.24), (1.5, 0.12, 0.1)])
+    truth = torch.tensor([3.0, 0.0], dtype=torch.float64)
+    raw_cfg = tracker_config({"clustering": {"fit_iters": 0}}).clustering
+    for cfg, tol in ((CFG.clustering, 0.01), (raw_cfg, None)):
+        c = cluster_scan(scan[None], cfg, CFG.range_max, CFG.max_clusters)
+        err = torch.linalg.vector_norm(c.centre[0] - truth, dim=-1).masked_fill(~c.valid[0], math.inf).min()
+        if tol is None:
+            assert err > 0.08
+        else:
+            assert err < tol
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -1.0, 0.0, 100.0])
+def test_invalid_returns_never_form_or_join_a_cluster(bad):
+    scan = scan_of((0.0, 0.0, 0.0), circles=[(2.0, 0.0, 0.25)], segments=WALLS)
+    scan[100:110] = bad
+    scan[3] = bad  # inside the pedestrian
+    c = _clusters(scan)
+    invalid = ~valid_beams(scan[None].double(), CFG.range_max)[0]
+    assert bool((c.labels[0][invalid] == -1).all())
+    assert bool((c.labels[0][~invalid] >= 0).all())
+    # One dropped beam inside the pedestrian is bridged: still one pedestrian cluster near (2, 0).
+    assert int(c.valid.sum()) == 1
+    assert torch.linalg.vector_norm(c.centre[0, 0] - torch.tensor([2.0, 0.0], dtype=torch.float64)) < 0.05
+
+
+def test_two_invalid_beams_split_a_cluster():
+    scan = scan_of((0.0, 0.0, 0.0), circles=[(1.0, 0.0, 0.25)])
+    lab = _clusters(scan).labels[0]
+    hit = torch.isfinite(scan).nonzero().flatten().tolist()
+    assert len(set(lab[hit].tolist())) == 1
+    scan[0] = scan[1] = float("nan")  # two beams in the middle of the pedestrian: beyond max_gap_beams = 1
+    lab = _clusters(scan).labels[0]
+    assert len(set(lab[torch.isfinite(scan)].tolist())) == 2
+
+
+def test_cluster_across_beam_zero_stays_whole():
+    # The pedestrian straddles beam 0 (straight ahead): beams 355..359 and 0..5.
+    scan = scan_of((0.0, 0.0, 0.0), circles=[(2.0, 0.0, 0.25)])
+    c = _clusters(scan)
+    assert int(c.valid.sum()) == 1
+    labels = c.labels[0][torch.isfinite(scan)]
+    assert len(set(labels.tolist())) == 1
+
+
+def test_all_invalid_and_single_return():
+    scan = torch.full((360,), float("inf"))
+    c = _clusters(scan)
+    assert not c.valid.any() and bool((c.labels == -1).all())
+    scan[7] = 2.0
+    c = _clusters(scan)
+    assert not c.valid.any()  # one return: fewer than min_points
+    assert c.labels[0, 7] >= 0
+
+
+def test_two_pedestrians_side_by_side_apart():
+    scan = scan_of((0.0, 0.0, 0.0), circles=[(3.0, 0.35, 0.22), (3.0, -0.35, 0.22)])
+    c = _clusters(scan)
+    assert int(c.valid.sum()) == 2
+
+
+def test_nearest_first_and_capacity():
+    circles = [(1.0 + 0.9 * i * math.cos(0.6 * i), 0.9 * i * math.sin(0.6 * i), 0.22) for i in range(1, 7)]
+    scan = scan_of((0.0, 0.0, 0.0), circles=circles)
+    c = cluster_scan(scan[None], CFG.clustering, CFG.range_max, 3)
+    assert c.valid.shape == (1, 3) and bool(c.valid.all())
+    r = c.range[0]
+    assert bool((r[1:] >= r[:-1]).all())
+
+
+def test_straight_box_face_dropped_corner_kept_is_static_candidate():
+    # A 0.6 m box face seen head on is straight: dropped. (A corner is a pedestrian-sized L and is kept;
+    # the static map, not clustering, takes care of it.)
+    face = [(2.0, -0.3, 2.0, 0.3)]
+    c = _clusters(scan_of((0.0, 0.0, 0.0), segments=face))
+    assert int(c.valid.sum()) == 0

@@ -1,0 +1,74 @@
+"""TrackerConfig: the YAML mirrors the defaults, validation names the field, the env's dt is enforced."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import yaml
+from torchrl.envs import TransformedEnv
+
+from dugmr import make_env
+from dugmr.perception import Tracker, TrackerConfig, tracker_config
+from dugmr.sim.config import ConfigError
+
+CONF = Path(__file__).resolve().parents[1] / "conf" / "perception"
+
+
+def _lists(x):
+    if isinstance(x, dict):
+        return {k: _lists(v) for k, v in x.items()}
+    if isinstance(x, (tuple, list)):
+        return [_lists(v) for v in x]
+    return x
+
+
+def test_yaml_equals_dataclass_defaults():
+    on_disk = yaml.safe_load((CONF / "tracker.yaml").read_text())
+    assert on_disk == _lists(dataclasses.asdict(TrackerConfig()))
+
+
+def test_every_perception_yaml_builds_a_tracker():
+    for path in CONF.glob("*.yaml"):
+        Tracker(yaml.safe_load(path.read_text()))
+
+
+def test_unknown_field_is_named():
+    with pytest.raises(ConfigError, match="gate_chi"):
+        tracker_config({"association": {"gate_chi": 3.0}})
+
+
+@pytest.mark.parametrize(
+    ("override", "name"),
+    [
+        ({"kalman": {"accel_std": -1.0}}, r"kalman\.accel_std"),
+        ({"max_tracks": 0}, "max_tracks"),
+        ({"static_map": {"size": 100}}, r"static_map\.size"),
+        ({"clustering": {"min_points": 0}}, r"clustering\.min_points"),
+        ({"association": {"method": "auction"}}, r"association\.method"),
+        ({"clustering": {"lambda_deg": 0.5}}, r"clustering\.lambda_deg"),
+    ],
+)
+def test_out_of_range_is_named(override, name):
+    with pytest.raises(ConfigError, match=name):
+        tracker_config(override)
+
+
+def test_overrides_on_a_config():
+    cfg = tracker_config(TrackerConfig(), max_tracks=8)
+    assert cfg.max_tracks == 8 and cfg.kalman.accel_std == TrackerConfig().kalman.accel_std
+
+
+def test_dt_and_range_must_match_the_env():
+    with pytest.raises(ConfigError, match="dt"):
+        TransformedEnv(make_env(1, seed=0), Tracker({"dt": 0.05})).observation_spec
+    with pytest.raises(ConfigError, match="range_max"):
+        TransformedEnv(make_env(1, seed=0), Tracker({"range_max": 6.0})).observation_spec
+
+
+def test_beam_count_must_match_the_env():
+    env = make_env(1, seed=0, config={"lidar": {"num_beams": 180}})
+    with pytest.raises(ValueError, match="360"):
+        TransformedEnv(env, Tracker()).observation_spec
+    TransformedEnv(make_env(1, seed=0, config={"lidar": {"num_beams": 180}}), Tracker({"num_beams": 180})).rollout(3)

@@ -1,0 +1,155 @@
+"""``Tracker`` as a TorchRL transform: specs, resets, batching, backends (the TorchRL transform checklist)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import Compose, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from dugmr import make_env
+from dugmr.perception import Tracker, TrackerCore
+from dugmr.perception import kernels as perception_kernels
+from dugmr.perception.tracking import OUTPUT_KEYS
+
+M = 16
+
+
+def _rollout_inputs(b: int, steps: int, seed: int = 0) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    env = make_env(b, seed=seed, max_steps=100000)
+    td = env.reset()
+    out = [(td["scan"].clone(), td["odom"].clone())]
+    gen = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        td["action"] = torch.rand(b, 2, generator=gen) * 2 - 1
+        td = env.step(td)["next"]
+        out.append((td["scan"].clone(), td["odom"].clone()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def inputs() -> list[tuple[torch.Tensor, torch.Tensor]]:
+    return _rollout_inputs(3, 60)
+
+
+@pytest.mark.parametrize("b", [1, 3])
+def test_check_env_specs(b):
+    env = TransformedEnv(make_env(b, seed=0, max_steps=15), Tracker())
+    check_env_specs(env)
+    spec = env.observation_spec["tracks"]
+    assert spec["mean"].shape == (b, M, 4) and spec["cov"].shape == (b, M, 4, 4)
+    assert spec["valid"].dtype == torch.bool and spec["id"].dtype == torch.int64
+
+
+def test_rollout_keys_shapes_and_untouched_keys():
+    env = TransformedEnv(make_env(2, seed=0, max_steps=12), Compose(StepCounter(), Tracker()))
+    base = make_env(2, seed=0, max_steps=12)
+    td = env.rollout(30, break_when_any_done=False)
+    first = td["action"][:, 0]
+    ref = base.rollout(30, break_when_any_done=False, policy=TensorDictModule(first.clone, in_keys=[], out_keys=["action"]))
+    tracks = td["next", "tracks"]
+    assert set(tracks.keys()) == set(OUTPUT_KEYS)
+    assert tracks["mean"].shape == (2, 30, M, 4) and tracks["mean"].dtype == torch.float32
+    assert tracks["age"].dtype == torch.float32 and tracks["hits"].dtype == torch.int64
+    # Invalid slots: mean 0, covariance I, id -1.
+    inv = ~tracks["valid"]
+    assert bool((tracks["mean"][inv] == 0).all()) and bool((tracks["id"][inv] == -1).all())
+    assert bool((tracks["cov"][inv] == torch.eye(4)).all())
+    # The transform leaves the env's own keys alone.
+    assert torch.equal(td["next", "scan"][:, 0], ref["next", "scan"][:, 0])
+
+
+def test_never_reads_ground_truth():
+    tracker = Tracker()
+    env = make_env(2, seed=0)
+    td = env.reset()
+    stripped = td.exclude("truth")
+    a = tracker._reset(TensorDict({}, batch_size=[2]), stripped.clone())
+    assert "tracks" in a.keys()
+
+
+def test_partial_reset_clears_only_that_environment():
+    env = TransformedEnv(make_env(2, seed=1, max_steps=100000), Tracker())
+    td = env.reset()
+    for _ in range(40):
+        td = env.rand_action(td)
+        td = env.step(td)["next"]
+    core = env.transform.core
+    before = core.state.clone()
+    assert bool(before.alive[0].any()) and bool(before.alive[1].any())
+    reset_td = TensorDict({"_reset": torch.tensor([[False], [True]])}, batch_size=[2])
+    out = env.reset(reset_td)
+    after = core.state
+    assert torch.equal(after.alive[0], before.alive[0]) and torch.equal(after.tid[0], before.tid[0])
+    assert torch.equal(after.x[0], before.x[0]) and torch.equal(after.smap[0], before.smap[0])
+    # Env 1 starts again: at most the tentative tracks of its first scan, ids from 0, a fresh map.
+    assert not bool(after.confirmed[1].any()) and int(after.next_id[1]) == int(after.alive[1].sum())
+    assert int(after.tick[1]) == 1
+    assert not bool(out["tracks", "valid"][1].any())
+
+
+def test_batched_equals_per_environment(inputs):
+    batched = TrackerCore()
+    singles = [TrackerCore() for _ in range(3)]
+    for scan, odom in inputs:
+        out = batched.step(scan, odom)
+        for i, core in enumerate(singles):
+            one = core.step(scan[i : i + 1], odom[i : i + 1])
+            for k in OUTPUT_KEYS:
+                assert torch.equal(out[k][i : i + 1], one[k]), k
+
+
+@pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
+def test_numba_kernel_equals_torch_reference(inputs):
+    fast, ref = TrackerCore({"backend": "numba"}), TrackerCore({"backend": "torch"})
+    assert fast.use_numba and not ref.use_numba
+    gen = torch.Generator().manual_seed(0)
+    for t, (scan, odom) in enumerate(inputs):
+        active = None if t % 7 else torch.rand(3, generator=gen) < 0.5  # partial steps, as in a reset
+        if t % 20 == 19:
+            mask = torch.tensor([True, False, False])
+            fast.reset(mask)
+            ref.reset(mask)
+        a, b = fast.step(scan, odom, active), ref.step(scan, odom, active)
+        for k in OUTPUT_KEYS:
+            if a[k].dtype.is_floating_point:
+                torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
+            else:
+                assert torch.equal(a[k], b[k]), (t, k)
+        for k, v in fast.state.tensors().items():
+            w = getattr(ref.state, k)
+            if v.dtype.is_floating_point:
+                torch.testing.assert_close(v, w, rtol=1e-9, atol=1e-9, msg=k)
+            else:
+                assert torch.equal(v, w), (t, k)
+        # Clusters are diagnostics of the environments stepped; the kernel skips the inactive ones.
+        rows = slice(None) if active is None else active
+        ca, cb = fast.last_clusters, ref.last_clusters
+        assert torch.equal(ca["valid"][rows], cb["valid"][rows])
+        torch.testing.assert_close(ca["centre"][rows], cb["centre"][rows])
+
+
+def test_hungarian_reference_backend_runs(inputs):
+    core = TrackerCore({"association": {"method": "hungarian"}})
+    assert not core.use_numba
+    for scan, odom in inputs[:10]:
+        core.step(scan, odom)
+
+
+def test_in_a_replay_buffer_and_standalone(inputs):
+    tracker = Tracker()
+    scan, odom = inputs[5]
+    td = tracker(TensorDict({"scan": scan, "odom": odom}, batch_size=[3]))
+    rb = ReplayBuffer(storage=LazyTensorStorage(10))
+    rb.extend(td)
+    sample = rb.sample(2)
+    assert sample["tracks", "cov"].shape == (2, M, 4, 4)
+
+
+def test_wrong_scan_length_in_a_tensordict():
+    tracker = Tracker()
+    with pytest.raises(ValueError, match="360"):
+        tracker(TensorDict({"scan": torch.ones(2, 180), "odom": torch.zeros(2, 5)}, batch_size=[2]))

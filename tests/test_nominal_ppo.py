@@ -74,7 +74,7 @@ def test_every_config_group_composes_and_instantiates(tmp_path):
                 cfg = compose(config_name="config", overrides=[f"experiment={exp}", f"model={model}", "run_dir=x"])
             assert cfg.stage.name == "nominal" and cfg.stage.total_frames > 0
             assert cfg.stage.frames_per_batch % cfg.stage.num_envs == 0, exp
-            for obs, (ospec, aspec) in env_specs.items():
+            for ospec, aspec in env_specs.values():
                 make_actor(ospec, aspec, cfg.model)
                 make_critic(ospec, cfg.model)
     for logger in sorted(p.stem for p in (CONF / "logger").glob("*.yaml")):
@@ -109,9 +109,20 @@ def test_launcher_configs_compose(launcher):
 
 def test_cli_smoke_run_writes_every_artifact(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "dugmr.cli", "stage=nominal", "experiment=smoke", f"run_dir={tmp_path}",
-         f"hydra.run.dir={tmp_path}/hydra"],
-        capture_output=True, text=True, cwd=ROOT, env={**os.environ, "WANDB_MODE": "disabled"}, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "dugmr.cli",
+            "stage=nominal",
+            "experiment=smoke",
+            f"run_dir={tmp_path}",
+            f"hydra.run.dir={tmp_path}/hydra",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "WANDB_MODE": "disabled"},
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     for name in ("config.yaml", "metrics.csv", "metrics.jsonl", "curve.png", "nominal.pt", "checkpoints/latest.pt"):
@@ -317,8 +328,12 @@ def test_csv_logger_unions_columns_and_truncates(tmp_path):
 
 def _cli(*args: str, cwd: Path = ROOT, timeout: int = 600) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "dugmr.cli", *args], capture_output=True, text=True, cwd=cwd,
-        env={**os.environ, "WANDB_MODE": "disabled"}, timeout=timeout,
+        [sys.executable, "-m", "dugmr.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, "WANDB_MODE": "disabled"},
+        timeout=timeout,
     )
 
 
@@ -328,8 +343,15 @@ def test_multirun_names_each_run_by_its_overrides(tmp_path, launcher):
     if launcher == "joblib":
         pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
     extra = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"] if launcher == "joblib" else []
-    proc = _cli("-m", "stage=nominal", "experiment=smoke", "observation=ogm,lidar_history", "seed=0,1",
-                f"hydra.sweep.dir={tmp_path}", *extra)
+    proc = _cli(
+        "-m",
+        "stage=nominal",
+        "experiment=smoke",
+        "observation=ogm,lidar_history",
+        "seed=0,1",
+        f"hydra.sweep.dir={tmp_path}",
+        *extra,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     dirs = sorted(p.name for p in tmp_path.iterdir() if p.is_dir())
     assert len(dirs) == 4
@@ -344,11 +366,21 @@ def test_resume_after_kill_minus_nine(tmp_path):
     import signal
     import time
 
-    args = ["stage=nominal", "experiment=smoke", "observation=ogm", "stage.total_frames=1280",
-            f"run_dir={tmp_path}", f"hydra.run.dir={tmp_path}/hydra"]
-    proc = subprocess.Popen([sys.executable, "-m", "dugmr.cli", *args], cwd=ROOT,
-                            env={**os.environ, "WANDB_MODE": "disabled"},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    args = [
+        "stage=nominal",
+        "experiment=smoke",
+        "observation=ogm",
+        "stage.total_frames=1280",
+        f"run_dir={tmp_path}",
+        f"hydra.run.dir={tmp_path}/hydra",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dugmr.cli", *args],
+        cwd=ROOT,
+        env={**os.environ, "WANDB_MODE": "disabled"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     latest = tmp_path / "checkpoints" / "latest.pt"
     deadline = time.time() + 300
     while not latest.exists() and time.time() < deadline and proc.poll() is None:

@@ -62,13 +62,13 @@ def test_overrides_on_a_config():
 
 def test_dt_and_range_must_match_the_env():
     with pytest.raises(ConfigError, match="dt"):
-        TransformedEnv(make_env(1, seed=0), Tracker({"dt": 0.05})).observation_spec
+        TransformedEnv(make_env(1, seed=0), Tracker({"dt": 0.05})).observation_spec  # noqa: B018 - the spec check is the test
     with pytest.raises(ConfigError, match="range_max"):
-        TransformedEnv(make_env(1, seed=0), Tracker({"range_max": 6.0})).observation_spec
+        TransformedEnv(make_env(1, seed=0), Tracker({"range_max": 6.0})).observation_spec  # noqa: B018 - the spec check is the test
 
 
 def test_beam_count_must_match_the_env():
     env = make_env(1, seed=0, config={"lidar": {"num_beams": 180}})
     with pytest.raises(ValueError, match="360"):
-        TransformedEnv(env, Tracker()).observation_spec
+        TransformedEnv(env, Tracker()).observation_spec  # noqa: B018 - the spec check is the test
     TransformedEnv(make_env(1, seed=0, config={"lidar": {"num_beams": 180}}), Tracker({"num_beams": 180})).rollout(3)

@@ -49,7 +49,9 @@ def test_rollout_keys_shapes_and_untouched_keys():
     base = make_env(2, seed=0, max_steps=12)
     td = env.rollout(30, break_when_any_done=False)
     first = td["action"][:, 0]
-    ref = base.rollout(30, break_when_any_done=False, policy=TensorDictModule(first.clone, in_keys=[], out_keys=["action"]))
+    ref = base.rollout(
+        30, break_when_any_done=False, policy=TensorDictModule(first.clone, in_keys=[], out_keys=["action"])
+    )
     tracks = td["next", "tracks"]
     assert set(tracks.keys()) == set(OUTPUT_KEYS)
     assert tracks["mean"].shape == (2, 30, M, 4) and tracks["mean"].dtype == torch.float32

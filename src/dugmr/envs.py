@@ -28,6 +28,7 @@ def make_env(
     config: EnvConfig | Mapping[str, Any] | None = None,
     observation_config: Any = None,
     tracker_config: Any = None,
+    tracks: bool = False,
     **overrides: Any,
 ) -> EnvBase:
     """A batch-locked TorchRL env with ``batch_size=[num_envs]``.
@@ -43,6 +44,8 @@ def make_env(
         config: an :class:`EnvConfig` or a mapping (e.g. a Hydra ``env`` node).
         observation_config: an ``ObservationConfig`` or a mapping of its fields (Hydra ``observation``).
         tracker_config: a ``TrackerConfig`` or a mapping (Hydra ``perception``).
+        tracks: add the Tracker (``("tracks", ...)``) even when the observation does not need it, e.g. for
+            ORCA or DRL-VO on ``observation="none"``.
         **overrides: top-level :class:`EnvConfig` fields, e.g. ``max_steps=300``, ``world_file=...``.
     """
     names = observation_names()
@@ -54,11 +57,25 @@ def make_env(
     else:
         config = from_dict(EnvConfig, {**dict(config or {}), **overrides})
     env = NavEnv(config, num_envs=num_envs, device=device, seed=seed)
-    if observation == "none":
-        return env
-    return TransformedEnv(
-        env, Compose(*observation_transforms(observation, config, observation_config, tracker_config))
+    transforms = (
+        [] if observation == "none" else observation_transforms(observation, config, observation_config, tracker_config)
     )
+    if tracks and not any(type(t).__name__ == "Tracker" for t in transforms):
+        transforms.insert(0, make_tracker(config, tracker_config))
+    if not transforms:
+        return env
+    return TransformedEnv(env, Compose(*transforms))
+
+
+def make_tracker(env_cfg: EnvConfig, tracker_config: Any = None) -> Any:
+    """A :class:`~dugmr.perception.Tracker` matched to the env's LiDAR and control step."""
+    from dugmr.perception import Tracker
+    from dugmr.perception import tracker_config as make_tracker_config
+
+    tcfg = make_tracker_config(
+        tracker_config, num_beams=env_cfg.lidar.num_beams, range_max=env_cfg.lidar.range_max, dt=env_cfg.dt
+    )
+    return Tracker(tcfg)
 
 
 def observation_transforms(
@@ -77,12 +94,6 @@ def observation_transforms(
         ocfg = from_dict(ObservationConfig, {**dict(observation_config or {}), "name": observation})
     transforms: list = []
     if cls.needs_tracks:
-        from dugmr.perception import Tracker
-        from dugmr.perception import tracker_config as make_tracker_config
-
-        tcfg = make_tracker_config(
-            tracker_config, num_beams=env_cfg.lidar.num_beams, range_max=env_cfg.lidar.range_max, dt=env_cfg.dt
-        )
-        transforms.append(Tracker(tcfg))
+        transforms.append(make_tracker(env_cfg, tracker_config))
     transforms.append(cls(ocfg, env_cfg))
     return transforms

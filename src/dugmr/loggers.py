@@ -145,14 +145,20 @@ class TensorboardLogger(CSVLogger):
     """CSV/JSONL plus TensorBoard event files in ``run_dir/tensorboard`` (needs ``pip install dugmr[tensorboard]``)."""
 
     def __init__(
-        self, run_dir: str | Path, config: Mapping[str, Any] | None = None, subdir: str = "tensorboard",
-        flush_every: int = 1, **_: Any,
+        self,
+        run_dir: str | Path,
+        config: Mapping[str, Any] | None = None,
+        subdir: str = "tensorboard",
+        flush_every: int = 1,
+        **_: Any,
     ) -> None:
         super().__init__(run_dir, config, flush_every)
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError as e:  # torch's writer needs the tensorboard package
-            raise ImportError("logger=tensorboard needs the tensorboard package: pip install 'dugmr[tensorboard]'") from e
+            raise ImportError(
+                "logger=tensorboard needs the tensorboard package: pip install 'dugmr[tensorboard]'"
+            ) from e
         self.writer = SummaryWriter(log_dir=str(self.run_dir / subdir))
 
     def log(self, metrics: Mapping[str, Any], step: int) -> None:

@@ -35,7 +35,9 @@ def resolved(cfg: DictConfig | Mapping[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(dict(cfg)))
 
 
-def config_hash(cfg: DictConfig | Mapping[str, Any], keys: Sequence[str] = ("env", "observation", "perception", "model")) -> str:
+def config_hash(
+    cfg: DictConfig | Mapping[str, Any], keys: Sequence[str] = ("env", "observation", "perception", "model")
+) -> str:
     """sha256 of the resolved sections that fix what a network sees and is (env, observation, tracker, model).
 
     Two runs with the same hash produce observations of the same meaning and networks of the same shape; a
@@ -126,7 +128,11 @@ def atomic_save(obj: Any, path: str | Path) -> Path:
 
 def rng_state(env: EnvBase | None = None) -> dict[str, Any]:
     """Torch, numpy, Python and (when given) the env generator's state."""
-    state: dict[str, Any] = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": np.random.get_state(),  # noqa: NPY002 - the global generator that libraries draw from
+        "python": random.getstate(),
+    }
     base = getattr(env, "base_env", env)
     if base is not None and hasattr(base, "_rng"):
         state["env"] = base._rng.get_state()
@@ -136,7 +142,7 @@ def rng_state(env: EnvBase | None = None) -> dict[str, Any]:
 def set_rng_state(state: Mapping[str, Any], env: EnvBase | None = None) -> None:
     """Restore what :func:`rng_state` saved."""
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002 - see rng_state
     random.setstate(state["python"])
     base = getattr(env, "base_env", env)
     if base is not None and "env" in state and hasattr(base, "_rng"):
@@ -146,7 +152,7 @@ def set_rng_state(state: Mapping[str, Any], env: EnvBase | None = None) -> None:
 def seed_everything(seed: int) -> None:
     """Seed torch, numpy and Python's ``random``."""
     torch.manual_seed(seed)
-    np.random.seed(seed % 2**32)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 - seeds the global generator libraries use
     random.seed(seed)
 
 
@@ -245,7 +251,9 @@ class Progress:
         )
 
     def update(self, frames: int, **postfix: Any) -> None:
-        self.bar.set_postfix({k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in postfix.items()}, refresh=False)
+        self.bar.set_postfix(
+            {k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in postfix.items()}, refresh=False
+        )
         self.bar.update(frames)
 
     def write(self, text: str) -> None:
@@ -259,7 +267,9 @@ class Progress:
 
 
 @torch.no_grad()
-def evaluate(policy: Callable[[TensorDictBase], TensorDictBase], env: EnvBase, seed: int, max_steps: int) -> dict[str, float]:
+def evaluate(
+    policy: Callable[[TensorDictBase], TensorDictBase], env: EnvBase, seed: int, max_steps: int
+) -> dict[str, float]:
     """SR, CR, TR and mean successful speed of the deterministic policy on a fixed set of procedural tasks.
 
     The task set is the env's first episode in each of its ``B`` environments after seeding with ``seed``:

@@ -78,9 +78,11 @@ def build_env(cfg: DictConfig, num_envs: int, seed: int, exclude: list[str] | No
     for k in exclude or []:
         if k in spec.keys():
             sub = spec[k]
-            leaves += [(k, *(s if isinstance(s, tuple) else (s,))) for s in sub.keys(True, True)] if isinstance(
-                sub, Composite
-            ) else [k]
+            leaves += (
+                [(k, *(s if isinstance(s, tuple) else (s,))) for s in sub.keys(True, True)]
+                if isinstance(sub, Composite)
+                else [k]
+            )
     if leaves:
         env.append_transform(ExcludeTransform(*leaves))
     return env
@@ -188,7 +190,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     collector: Any
     if st.collector.kind == "single":
         collector = Collector(
-            env, actor, frames_per_batch=fpb, total_frames=remaining, device=cfg.device,
+            env,
+            actor,
+            frames_per_batch=fpb,
+            total_frames=remaining,
+            device=cfg.device,
             auto_register_policy_transforms=False,
         )
     elif st.collector.kind == "multi_sync":
@@ -196,9 +202,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         if num_envs % workers:
             raise ValueError(f"stage.num_envs={num_envs} must be a multiple of stage.collector.workers={workers}")
         env.close()
-        makers = [
-            (lambda i=i: build_env(cfg, num_envs // workers, seed + 1000 * i, exclude)) for i in range(workers)
-        ]
+        makers = [(lambda i=i: build_env(cfg, num_envs // workers, seed + 1000 * i, exclude)) for i in range(workers)]
         collector = MultiSyncCollector(makers, actor, frames_per_batch=fpb, total_frames=remaining, device=cfg.device)
     else:
         raise ValueError(f"stage.collector.kind={st.collector.kind!r}; expected 'single' or 'multi_sync'")
@@ -255,7 +259,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             advantage(batch)
         gae_s = time.perf_counter() - t_update
         tk = loss_module.tensor_keys
-        needed = [*actor.in_keys, *critic.in_keys, tk.action, tk.sample_log_prob, tk.advantage, tk.value_target, tk.value]
+        needed = [
+            *actor.in_keys,
+            *critic.in_keys,
+            tk.action,
+            tk.sample_log_prob,
+            tk.advantage,
+            tk.value_target,
+            tk.value,
+        ]
         data = batch.select(*dict.fromkeys(needed)).reshape(-1)  # minibatch indexing copies only these
         sums: dict[str, float] = {}
         steps = 0
@@ -305,8 +317,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         if updates % int(st.checkpoint.every) == 0 or frames >= total:
             atomic_save(
                 checkpoint_state(
-                    actor, critic, cfg, chash,
-                    optim=optim.state_dict(), frames=frames, updates=updates, wall_time=wall,
+                    actor,
+                    critic,
+                    cfg,
+                    chash,
+                    optim=optim.state_dict(),
+                    frames=frames,
+                    updates=updates,
+                    wall_time=wall,
                     rng=rng_state(env if st.collector.kind == "single" else None),
                     window={k: list(v) for k, v in window.items()},
                 ),
@@ -341,7 +359,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     result = {"run_dir": str(run_dir), "frames": frames, "updates": updates, "config_hash": chash, **last_eval}
     print(
         "nominal: done "
-        + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) and not math.isnan(v) else f"{k}={v}" for k, v in result.items()),
+        + ", ".join(
+            f"{k}={v:.3f}" if isinstance(v, float) and not math.isnan(v) else f"{k}={v}" for k, v in result.items()
+        ),
         flush=True,
     )
     return result

@@ -1,0 +1,142 @@
+"""The common controller interface: every navigation method, learned or classical, is one of these.
+
+A controller is a TensorDict module over a batch of B environments. Each control step it reads what a robot
+has (never ``truth/*``):
+
+    scan         [B, R]     LiDAR ranges (inf / NaN for invalid returns)
+    odom         [B, 5]     odometry pose and velocity (x, y, yaw, v, w)
+    local_goal   [B, 2]     the planner's local goal in the robot frame
+    final_goal   [B, 2]     the task goal in the robot frame
+    prev_command [B, 2]     the last executed (v, w)
+    tracks/*     [B, M]     the Tracker's estimates in the robot frame (when the env has a Tracker)
+    observation/* ...       an observation transform's output (learned policies)
+
+and writes ``action`` [B, 2] in [-1, 1]^2, the env's action (a_v -> v in [0, v_max], a_w -> w in
+[-w_max, w_max]). ``reset(mask)`` clears the per-environment state (a warm-started MPPI sequence, a
+recovery latch) of the environments in ``mask`` (all when ``None``); callers reset after ``env.reset`` and
+for the environments whose episode ended.
+
+Classical controllers think in commands (v, w); :meth:`Controller.command_action` converts with the env's
+own inverse scaling so that a command inside the limits survives the round trip exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from dugmr.sim.config import ConfigError, RobotConfig, from_dict
+from dugmr.sim.robot import command_to_action
+
+ACTION_KEY = "action"
+
+
+class Controller(TensorDictModuleBase):
+    """Base class: subclasses set ``in_keys`` and implement :meth:`act` (and :meth:`reset` if stateful)."""
+
+    out_keys: list = [ACTION_KEY]
+    #: whether the controller reads ``("tracks", ...)`` (the env must be made with ``tracks=True``)
+    needs_tracks: ClassVar[bool] = False
+    #: the dataclass of the controller's parameters (``None``: it takes none); see :meth:`from_config`
+    config_cls: ClassVar[type | None] = None
+
+    @classmethod
+    def from_config(cls, params: Mapping[str, Any] | None, env: Any = None) -> Controller:
+        """Build the controller from a config node's parameter fields (``name`` and ``_target_`` removed).
+
+        Default: ``cls(config, robot=robot_config_of(env))`` with ``config = from_dict(cls.config_cls, params)``
+        (unknown or out-of-range fields raise :class:`~dugmr.sim.config.ConfigError`); a config field ``dt``
+        or ``footprint_radius`` left unset is taken from the env (its control step and collision distance).
+        Without a ``config_cls`` the controller takes no parameters: ``cls(robot=...)``.
+        """
+        params = dict(params or {})
+        robot = robot_config_of(env) if env is not None else RobotConfig()
+        if cls.config_cls is None:
+            if params:
+                raise ConfigError(f"{cls.__name__} takes no parameters; got {sorted(params)}")
+            return cls(robot=robot)  # type: ignore[call-arg]
+        names = {f.name for f in dataclasses.fields(cls.config_cls)}  # type: ignore[arg-type]
+        base_cfg = env_config_of(env) if env is not None else None
+        if base_cfg is not None:
+            if "dt" in names and "dt" not in params:
+                params["dt"] = float(base_cfg.dt)
+            if "footprint_radius" in names and "footprint_radius" not in params:
+                params["footprint_radius"] = float(base_cfg.collision_distance)
+        config = from_dict(cls.config_cls, params, prefix="controller.")
+        return cls(config, robot=robot)  # type: ignore[call-arg]
+
+    def __init__(self, in_keys: Sequence, robot: RobotConfig | None = None) -> None:
+        super().__init__()
+        self.in_keys = list(in_keys)
+        self.out_keys = [ACTION_KEY]
+        self.robot = robot or RobotConfig()
+
+    def act(self, td: TensorDictBase) -> torch.Tensor:
+        """The action [B, 2] in [-1, 1]^2 for the step ``td``."""
+        raise NotImplementedError
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Forget the state of the environments in ``mask`` [B] (all when ``None``). Stateless by default."""
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        action = self.act(td)
+        if action.shape != (*td.batch_size, 2):
+            raise ValueError(f"{type(self).__name__}.act returned shape {tuple(action.shape)}; expected {(*td.batch_size, 2)}")
+        td.set(ACTION_KEY, action.clamp(-1.0, 1.0).to(torch.float32))
+        return td
+
+    def command_action(self, command: torch.Tensor) -> torch.Tensor:
+        """(v, w) commands [B, 2] -> actions in [-1, 1]^2 (clipped to the robot's limits)."""
+        return command_to_action(command, self.robot).clamp(-1.0, 1.0)
+
+
+class StopController(Controller):
+    """``controller=stop``: v = 0, w = 0 every step (the simplest member; a floor for every metric)."""
+
+    def __init__(self, robot: RobotConfig | None = None) -> None:
+        super().__init__(in_keys=["odom"], robot=robot)
+
+    def act(self, td: TensorDictBase) -> torch.Tensor:
+        zero = torch.zeros(*td.batch_size, 2, dtype=torch.float32, device=td.device)
+        return self.command_action(zero)
+
+
+class PolicyController(Controller):
+    """A trained TorchRL actor (e.g. ``nominal.pt``) as a controller, in its deterministic mode."""
+
+    def __init__(self, actor: TensorDictModuleBase, robot: RobotConfig | None = None) -> None:
+        super().__init__(in_keys=list(actor.in_keys), robot=robot)
+        self.actor = actor
+
+    @classmethod
+    def from_config(cls, params: Mapping[str, Any] | None, env: Any = None) -> Controller:
+        """``params`` must hold the trained ``actor`` module (a checkpoint is loaded by the caller)."""
+        params = dict(params or {})
+        if "actor" not in params or set(params) - {"actor"}:
+            raise ConfigError("PolicyController.from_config needs exactly {'actor': <TensorDictModule>}")
+        robot = robot_config_of(env) if env is not None else RobotConfig()
+        return cls(params["actor"], robot=robot)
+
+    def act(self, td: TensorDictBase) -> torch.Tensor:
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            out = self.actor(td.select(*self.actor.in_keys).clone(False))
+        return out.get(ACTION_KEY)
+
+
+def robot_config_of(env: object) -> RobotConfig:
+    """The :class:`RobotConfig` of a ``NavEnv`` or of a ``TransformedEnv`` around one."""
+    base = getattr(env, "base_env", env)
+    return base.cfg.robot  # type: ignore[attr-defined]
+
+
+def env_config_of(env: object) -> Any:
+    """The ``EnvConfig`` of a ``NavEnv`` or of a ``TransformedEnv`` around one (``None`` if it has none)."""
+    base = getattr(env, "base_env", env)
+    return getattr(base, "cfg", None)

@@ -3,6 +3,7 @@
     python scripts/bench_env.py                  # table to stdout
     python scripts/bench_env.py --json out.json  # and the rows as JSON
     python scripts/bench_env.py --no-vmas --batch 64
+    python scripts/bench_env.py --batch 64 --observations --tracker-overhead   # + each observation pipeline
 
 Random actions, ``step_and_maybe_reset`` (what TorchRL collectors call), no observation transform. Each row
 runs in its own process. VMAS runs when the ``bench`` extra is installed (``pip install -e '.[bench]'``).
@@ -33,6 +34,14 @@ def main() -> None:
         default=None,
         help="also time these observation pipelines (sim + tracker + observation) at each B; "
         "'tracker' = sim + tracker only; no names = all of them",
+    )
+    ap.add_argument(
+        "--tracker-overhead",
+        type=int,
+        nargs="*",
+        default=None,
+        help="also measure the Tracker's added ms per batched step (paired, alternating blocks) at these B "
+        "(no value: 64)",
     )
     ap.add_argument("--json", type=str, default=None)
     args = ap.parse_args()
@@ -67,9 +76,23 @@ def main() -> None:
                 print(f"VMAS skipped: {str(e).strip().splitlines()[-1]}")
                 args.no_vmas = True
     print(env_speed.table(rows))
+    overhead = []
+    if args.tracker_overhead is not None:
+        from dugmr.perception.bench import measure_tracker_overhead, table
+
+        for b in args.tracker_overhead or [64]:
+            row = measure_tracker_overhead(num_envs=b, torch_threads=args.torch_threads, world=args.world)
+            overhead.append(row)
+            print("\nTracker overhead (median of paired block differences, bare vs tracked env):")
+            print(table(row))
     print(env_speed.machine())
     if args.json:
         env_speed.dump(rows, args.json)
+        if overhead:
+            import json
+            from pathlib import Path
+
+            Path(args.json).with_suffix(".tracker.json").write_text(json.dumps(overhead, indent=2))
 
 
 if __name__ == "__main__":

@@ -41,7 +41,8 @@ pedestrians:
   anisotropy: 0.35
   evasion: 0.4
   slide: 1.0
-  robot_strength: 2.0
+  robot_strength: 4.0
+  robot_range: 0.6
   wall_strength: 4.0
   wall_range: 0.15
   max_speed_factor: 1.3

@@ -105,7 +105,12 @@ class PedestrianConfig:
     anisotropy: float = 0.35  # lambda, weight of interactions behind the pedestrian
     evasion: float = 0.4  # sideways share of agent repulsion (breaks head-on deadlocks); 0 = plain model
     slide: float = 1.0  # tangential share of obstacle repulsion when walking into it (slide round, not stop)
-    robot_strength: float = 2.0  # m/s^2, how strongly pedestrians avoid the robot (0 = ignore it)
+    # How pedestrians avoid the robot: A_r (m/s^2; 0 = ignore it) and B_r (m). With the pedestrians' own
+    # A = 2.0, B = 0.3 they brushed past a standing robot and hit it in 45 % of 60 s episodes (64 validation
+    # tasks, seed 10007), which no policy of a 0.22 m/s robot can avoid; people give a robot a wider berth.
+    # A_r = 4.0, B_r = 0.6: 1.6 % (the pursuit controller, which ignores pedestrians: SR 12.5 % -> 48 %).
+    robot_strength: float = 4.0
+    robot_range: float = 0.6
     wall_strength: float = 4.0  # m/s^2
     wall_range: float = 0.15  # m
     max_speed_factor: float = 1.3  # speed is capped at factor * preferred speed
@@ -129,6 +134,7 @@ class PedestrianConfig:
         check_range("pedestrians.evasion", self.evasion, 0.0, 2.0)
         check_range("pedestrians.slide", self.slide, 0.0, 5.0)
         check_range("pedestrians.robot_strength", self.robot_strength, 0.0, 100.0)
+        check_range("pedestrians.robot_range", self.robot_range, 0.0, 10.0, lo_open=True)
         check_range("pedestrians.wall_strength", self.wall_strength, 0.0, 100.0)
         check_range("pedestrians.wall_range", self.wall_range, 0.0, 10.0, lo_open=True)
         check_range("pedestrians.max_speed_factor", self.max_speed_factor, 1.0, 5.0)

@@ -352,7 +352,7 @@ if AVAILABLE:
     ):  # pragma: no cover
         # prm: tau, A, B, lambda, A_r, A_w, B_w, max_speed_factor, waypoint_tolerance, evasion, slide
         tau, a_p, b_p, lam, a_r = prm[0], prm[1], prm[2], prm[3], prm[4]
-        a_w, b_w, cap_f, tol, ev, sl = prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
+        a_w, b_w, cap_f, tol, ev, sl, b_r = prm[5], prm[6], prm[7], prm[8], prm[9], prm[10], prm[11]
         n_env, n_ped = pos.shape[0], pos.shape[1]
         for b in prange(n_env):
             for i in range(n_ped):
@@ -421,7 +421,7 @@ if AVAILABLE:
                     nx = dx / d
                     ny = dy / d
                     wgt = lam + (1 - lam) * (1 - (hx * nx + hy * ny)) / 2
-                    m = a_r * math.exp((r_i + robot_radius - d) / b_p) * wgt
+                    m = a_r * math.exp((r_i + robot_radius - d) / b_r) * wgt
                     ax += m * (nx - ev * ny)
                     ay += m * (ny + ev * nx)
                 for k in range(seg.shape[1]):
@@ -563,8 +563,8 @@ def ped_step(
     state: dict[str, torch.Tensor], robot_xy: torch.Tensor, robot_radius: float, prm: list[float], dt: float
 ) -> dict[str, torch.Tensor]:
     """Fused social-force step including the wall projection; new pos, vel, wp, dir, timer tensors."""
-    if len(prm) != 11:  # numba does not bounds-check: a short parameter list would read garbage
-        raise ValueError(f"ped_step needs 11 parameters, got {len(prm)}")
+    if len(prm) != 12:  # numba does not bounds-check: a short parameter list would read garbage
+        raise ValueError(f"ped_step needs 12 parameters, got {len(prm)}")
     pos = state["ped_pos"]
     o_pos = np.empty(tuple(pos.shape), dtype=np.float32)
     o_vel = np.empty_like(o_pos)

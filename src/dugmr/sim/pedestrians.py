@@ -4,7 +4,7 @@ Acceleration of pedestrian i (Helbing and Molnar 1995; exponential form of Helbi
 
     a_i = (v0_i e_i - v_i) / tau                                   drive towards the current waypoint
         + sum_j  A   exp((r_i + r_j - d_ij) / B)   w(phi_ij) n_ij   other pedestrians
-        +        A_r exp((r_i + r_R - d_iR) / B)   w(phi_iR) n_iR   the robot
+        +        A_r exp((r_i + r_R - d_iR) / B_r) w(phi_iR) n_iR   the robot
         + sum_k  A_w exp((r_i - d_ik) / B_w) n_ik                  walls, box edges, static circles
 
 with ``n`` the unit vector from the other body to i and ``w(phi) = lambda + (1 - lambda)(1 + cos phi)/2``,
@@ -70,6 +70,7 @@ def step_pedestrians(
             cfg.waypoint_tolerance,
             cfg.evasion,
             cfg.slide,
+            cfg.robot_range,
         ]
         state.update(kernels.ped_step(state, robot_xy, robot_radius, prm, dt))
         return
@@ -113,7 +114,7 @@ def step_pedestrians(
         diff_r = pos - robot_xy[:, None, :]
         d_r = torch.linalg.vector_norm(diff_r, dim=-1).clamp_min(1e-6)
         n_r = diff_r / d_r[..., None]
-        mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.agent_range)
+        mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.robot_range)
         acc = acc + (mag_r * _anisotropy(heading, -n_r, cfg.anisotropy))[..., None] * _evade(n_r, cfg.evasion)
 
     # Walls and static circles.

@@ -4,6 +4,9 @@ defaults:
   - observation: dugm
   - perception: tracker
   - model: grid_scalar
+  # stage=evaluate picks its own (conf/stage/evaluate.yaml: controller=stop, benchmark=clinical)
+  - controller: null
+  - benchmark: null
   - stage: demo
   - logger: csv
   - _self_

@@ -16,6 +16,6 @@ try:
     import numba
 
     if "NUMBA_THREADING_LAYER" not in os.environ:
-        numba.config.THREADING_LAYER = "workqueue"
+        numba.config.THREADING_LAYER = "workqueue"  # type: ignore[attr-defined]  # set at run time
 except ImportError:  # pragma: no cover - numba is optional at run time; the torch paths need nothing
     pass

@@ -26,6 +26,7 @@ real robot would sense.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -406,6 +407,10 @@ class WorldSpec:
     task_seed: torch.Tensor  # [T]
     task_group: list[str]
     bounds: tuple[float, float, float, float]
+    # per pedestrian, the set of groups it is present in (empty = every task); ``group`` may list several
+    ped_groups: list[tuple[str, ...]] = dataclasses.field(default_factory=list)
+    # the optional ``densities`` block: name -> {pedestrians: stated count, description: ...}
+    densities: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def load(cls, path: str | Path) -> WorldSpec:
@@ -448,7 +453,7 @@ class WorldSpec:
             if c[2] <= 0:
                 raise WorldFileError(f"circles[{i}]: radius must be > 0, got {c[2]}")
         circ_t = torch.tensor(circ, dtype=torch.float32).reshape(-1, 3)
-        routes, speed, radius, wait, group = [], [], [], [], []
+        routes, speed, radius, wait, group, groups = [], [], [], [], [], []
         for i, p in enumerate(data.get("pedestrians") or []):
             f = f"pedestrians[{i}]"
             if not isinstance(p, dict):
@@ -469,7 +474,15 @@ class WorldSpec:
             speed.append(sp)
             radius.append(rd)
             wait.append(wt)
-            group.append(str(p.get("group", "")))
+            g = p.get("group", "")
+            if isinstance(g, (list, tuple)):
+                if not g or not all(isinstance(x, str) and x for x in g):
+                    raise WorldFileError(f"{f}.group: a list of group names must be non-empty strings, got {g!r}")
+                names = tuple(g)
+            else:
+                names = (str(g),) if str(g) else ()
+            group.append(",".join(names))
+            groups.append(names)
         tasks, seeds, tgroup = [], [], []
         for i, t in enumerate(_need(data, "tasks", where) or []):
             f = f"tasks[{i}]"
@@ -482,6 +495,7 @@ class WorldSpec:
             tgroup.append(str(t.get("group", "")))
         if not tasks:
             raise WorldFileError(f"{where}: 'tasks' must list at least one start-goal task")
+        densities = _densities(data.get("densities"), groups, tgroup, where)
         pts = [seg_t[:, :2], seg_t[:, 2:]]
         all_pts = torch.cat(pts, dim=0)
         lo = all_pts.min(dim=0).values
@@ -499,15 +513,56 @@ class WorldSpec:
             task_seed=torch.tensor(seeds, dtype=torch.long),
             task_group=tgroup,
             bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
+            ped_groups=groups,
+            densities=densities,
         )
+
+
+def _densities(
+    block: Any, ped_groups: list[tuple[str, ...]], task_groups: list[str], where: str
+) -> dict[str, dict[str, Any]]:
+    """Validate the optional ``densities`` block against the pedestrians' and tasks' groups.
+
+    When present, every task group and every pedestrian group must be one of its names, and a stated
+    ``pedestrians`` count must equal the number of pedestrians present in tasks of that density.
+    """
+    if block is None:
+        return {}
+    if not isinstance(block, dict) or not block:
+        raise WorldFileError(f"{where}: 'densities' must map density names to {{pedestrians: N, description: ...}}")
+    out: dict[str, dict[str, Any]] = {}
+    for name, entry in block.items():
+        f = f"densities.{name}"
+        entry = entry or {}
+        if not isinstance(entry, dict):
+            raise WorldFileError(f"{f}: expected a mapping with 'pedestrians' and/or 'description'")
+        unknown = sorted(set(entry) - {"pedestrians", "description"})
+        if unknown:
+            raise WorldFileError(f"{f}: unknown field(s) {unknown}; allowed: ['description', 'pedestrians']")
+        present = sum(1 for g in ped_groups if not g or str(name) in g)
+        if "pedestrians" in entry:
+            n = entry["pedestrians"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+                raise WorldFileError(f"{f}.pedestrians: expected a non-negative integer, got {n!r}")
+            if n != present:
+                raise WorldFileError(f"{f}.pedestrians={n} but {present} pedestrians are present in that density")
+        out[str(name)] = {"pedestrians": present, "description": str(entry.get("description", ""))}
+    for i, g in enumerate(ped_groups):
+        bad = [x for x in g if x not in out]
+        if bad:
+            raise WorldFileError(f"pedestrians[{i}].group {bad} is not a density; densities: {sorted(out)}")
+    for i, g in enumerate(task_groups):
+        if g not in out:
+            raise WorldFileError(f"tasks[{i}].group={g!r} is not a density; densities: {sorted(out)}")
+    return out
 
 
 @dataclass
 class FileWorld:
     """One fixed map from a world file; each reset picks a task (``task_id`` if given, else at random).
 
-    Pedestrians start at the first waypoint of their route; a pedestrian whose ``group`` is set is present
-    only in tasks of that group (how the benchmark expresses crowd densities).
+    Pedestrians start at the first waypoint of their route; a pedestrian whose ``group`` is set (a name or a
+    list of names) is present only in tasks of those groups (how the benchmark expresses crowd densities).
     """
 
     cfg: EnvConfig
@@ -526,7 +581,7 @@ class FileWorld:
         groups = sorted(set(sp.task_group))
         # presence[t, p]: pedestrian p exists in task t
         self._presence = torch.tensor(
-            [[g == "" or g == tg for g in sp.ped_group] for tg in sp.task_group], dtype=torch.bool
+            [[not g or tg in g for g in self._ped_groups()] for tg in sp.task_group], dtype=torch.bool
         ).reshape(len(sp.task_group), p)
         self._groups = groups
         self._check_tasks()
@@ -537,6 +592,12 @@ class FileWorld:
                 f"world '{sp.name}' spans {width:.1f} x {height:.1f} m but the planner grid covers "
                 f"{cols * res:.1f} x {rows * res:.1f} m: raise planner.size or planner.resolution"
             )
+
+    def _ped_groups(self) -> list[tuple[str, ...]]:
+        sp = self.spec
+        if len(sp.ped_groups) == len(sp.ped_group):
+            return sp.ped_groups
+        return [tuple(g.split(",")) if g else () for g in sp.ped_group]  # a spec built by hand
 
     def _check_tasks(self) -> None:
         """Every start and goal is collision-free and no pedestrian starts on a task's start."""

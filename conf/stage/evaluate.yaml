@@ -1,0 +1,15 @@
+# Evaluate one controller on a benchmark (docs/benchmark.md):
+#   dugmr stage=evaluate controller=<name> benchmark=clinical|procedural
+# Writes run_dir/episodes.jsonl (one record per episode) and run_dir/summary.json (SR, CR, TR, mean
+# successful speed, per density, and the resolved config). Defaults: controller=stop, benchmark=clinical.
+defaults:
+  - override /controller@_global_.controller: stop
+  - override /benchmark@_global_.benchmark: clinical
+
+name: evaluate
+_target_: dugmr.stages.evaluate.run
+num_threads: 2                # torch.set_num_threads
+progress: true                # a line every progress_every steps
+progress_every: 200
+episodes_file: episodes.jsonl
+summary_file: summary.json

@@ -1,0 +1,10 @@
+"""The held-out benchmark: episode metrics, their summary and the paper's Table I (docs/benchmark.md).
+
+The evaluation loop itself is the stage ``dugmr stage=evaluate`` (:mod:`dugmr.stages.evaluate`); the
+table is rendered by ``dugmr stage=report`` (:mod:`dugmr.stages.report`).
+"""
+
+from dugmr.benchmark.metrics import OUTCOMES, EpisodeMetrics, summarize
+from dugmr.benchmark.paper import PAPER_TABLE_I, PaperRow
+
+__all__ = ["OUTCOMES", "PAPER_TABLE_I", "EpisodeMetrics", "PaperRow", "summarize"]

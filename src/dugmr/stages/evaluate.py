@@ -1,0 +1,322 @@
+"""``dugmr stage=evaluate controller=<name> benchmark=<name>``: one controller on a benchmark's fixed tasks.
+
+Steps (docs/benchmark.md):
+
+1. The controller's class (``controller._target_``) says what the env must provide: a learned policy the
+   observation type of its checkpoint (and the observation/tracker settings saved beside it), a classical
+   controller the raw sensor keys, plus the Tracker when ``needs_tracks``.
+2. The benchmark (``conf/benchmark/``) gives the tasks and the terminal conditions: for a world file, the
+   tasks of the selected densities (each with its task id and seed; ``max_steps`` 2000 = 200 s, success
+   within 0.25 m, collision at centre distance <= 0.19 m); for ``procedural``, the first episode of each of
+   ``episodes`` environments after seeding with ``seed`` (the nominal stage's validation set).
+3. Tasks run batched, one episode per env slot; a slot whose episode ended idles (zero command) until the
+   batch is done, and the controller is ``reset`` for it. The controller gets only its ``in_keys`` (never
+   ``truth/*`` or ``clearance``, which the metrics read).
+4. Writes ``run_dir/episodes.jsonl`` (one record per episode), ``run_dir/summary.json`` (SR, CR, TR, mean
+   successful speed, overall and per density, and the resolved config) and ``run_dir/config.yaml``.
+
+Determinism: a batch's env is seeded with a hash of the benchmark seed and the seeds of the batch's tasks
+(the env has one noise generator per batch, so a task's LiDAR noise depends on its batch: with the default
+``batch_size: null`` every run of the same task list is identical).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.utils import get_class
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict, TensorDictBase
+
+from dugmr.benchmark.metrics import EpisodeMetrics, summarize
+from dugmr.envs import make_env
+from dugmr.sim.robot import command_to_action
+from dugmr.sim.worlds import WorldSpec
+from dugmr.stages.common import resolved, seed_everything
+
+# Keys a controller may never read: ground truth, and the simulator's exact clearance.
+FORBIDDEN_KEYS = ("truth", "clearance", "reward_terms")
+
+
+def resolve_world_file(name: str) -> Path:
+    """A world file path, or a bare name of a world shipped in ``src/dugmr/worlds/`` (as ``make_env`` does)."""
+    path = Path(name)
+    if path.exists():
+        return path
+    packaged = Path(__file__).resolve().parent.parent / "worlds" / path.name
+    if packaged.exists():
+        return packaged
+    raise FileNotFoundError(f"benchmark.world_file={name}: not found (nor in {packaged.parent})")
+
+
+def select_tasks(bm: DictConfig | dict) -> list[dict[str, Any]]:
+    """The benchmark's episodes: ``{"task", "density", "seed"}`` per episode, in run order."""
+    densities = list(bm.get("densities") or [])
+    wanted = bm.get("tasks")
+    per = bm.get("tasks_per_density")
+    if bm.get("kind") == "procedural":
+        # Episode i is the first episode of env slot i of a batch of `episodes` envs: a subset of slots would be
+        # a different batch, hence different worlds; choose fewer episodes with benchmark.episodes instead.
+        if wanted is not None or per is not None:
+            raise ValueError("benchmark=procedural: set benchmark.episodes=<n>, not tasks / tasks_per_density")
+        n = int(bm.get("episodes"))
+        name = densities[0] if densities else "procedural"
+        return [{"task": i, "density": name, "seed": int(bm["seed"])} for i in range(n)]
+    spec = WorldSpec.load(resolve_world_file(str(bm["world_file"])))
+    unknown = sorted(set(densities) - set(spec.task_group))
+    if unknown:
+        raise ValueError(
+            f"benchmark.densities {unknown} have no tasks in {spec.name}; it has {sorted(set(spec.task_group))}"
+        )
+    if wanted is not None:
+        bad = [int(i) for i in wanted if not 0 <= int(i) < len(spec.task_group)]
+        if bad:
+            raise ValueError(f"benchmark.tasks {bad} are not task ids of {spec.name} (0..{len(spec.task_group) - 1})")
+    out: list[dict[str, Any]] = []
+    for d in densities:
+        ids = [i for i, g in enumerate(spec.task_group) if g == d and (wanted is None or i in {int(w) for w in wanted})]
+        if per is not None:
+            ids = ids[: int(per)]
+        out += [{"task": i, "density": d, "seed": int(spec.task_seed[i])} for i in ids]
+    if not out:
+        raise ValueError("the benchmark selection (densities, tasks, tasks_per_density) is empty")
+    return out
+
+
+def batch_seed(benchmark_seed: int, task_seeds: list[int]) -> int:
+    """The env seed of a batch: a stable hash of the benchmark seed and its tasks' seeds."""
+    text = json.dumps([int(benchmark_seed), [int(s) for s in task_seeds]])
+    return int(hashlib.sha256(text.encode()).hexdigest()[:12], 16)
+
+
+def controller_class(node: DictConfig) -> type:
+    if node is None or "_target_" not in node:
+        raise ValueError("stage=evaluate needs controller=<name> (conf/controller/) with a _target_")
+    return get_class(str(node._target_))
+
+
+def _is_policy(cls: type) -> bool:
+    from dugmr.control.base import PolicyController
+
+    return issubclass(cls, PolicyController)
+
+
+def env_requirements(cls: type, node: DictConfig, cfg: DictConfig) -> dict[str, Any]:
+    """Observation type, observation/tracker settings and whether tracks are needed, for ``cls``."""
+    tracker_cfg = resolved(cfg.perception) if cfg.get("perception") is not None else None
+    req: dict[str, Any] = {
+        "observation": "none",
+        "observation_config": None,
+        "tracker_config": tracker_cfg,
+        "tracks": bool(getattr(cls, "needs_tracks", False)),
+    }
+    if _is_policy(cls):
+        path = policy_checkpoint(node)
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        obs = str(ckpt.get("observation") or "none")
+        req["observation"] = obs
+        saved = None
+        for cand in (path.parent / "config.yaml", path.parent.parent / "config.yaml"):
+            if cand.is_file():
+                c = OmegaConf.load(cand)
+                if isinstance(c, DictConfig) and c.get("observation") is not None and c.observation.get("name") == obs:
+                    saved = c
+                    break
+        if saved is not None:  # the settings the policy was trained with
+            req["observation_config"] = resolved(saved.observation)
+            if saved.get("perception") is not None:
+                req["tracker_config"] = resolved(saved.perception)
+        elif cfg.get("observation") is not None and cfg.observation.get("name") == obs:
+            req["observation_config"] = resolved(cfg.observation)
+    return req
+
+
+def policy_checkpoint(node: DictConfig) -> Path:
+    path = node.get("checkpoint")
+    if not path:
+        raise ValueError("controller=policy needs controller.checkpoint=<path to nominal.pt>")
+    path = Path(str(path))
+    if not path.is_file():
+        raise FileNotFoundError(f"controller.checkpoint={path}: no such file (train one with stage=nominal)")
+    return path
+
+
+def build_controller(cls: type, node: DictConfig, env: Any, observation: str) -> Any:
+    """The controller for ``env``: a policy from its checkpoint, else through the controller factory."""
+    if _is_policy(cls):
+        from dugmr.stages.nominal_ppo import load_policy
+
+        actor = load_policy(policy_checkpoint(node), observation, env)
+        return cls.from_config({"actor": actor}, env)
+    params = {k: v for k, v in resolved(node).items() if k not in ("label",)}
+    try:
+        from dugmr.control.factory import make_controller
+    except ImportError:  # the factory's contract: import _target_, call its from_config(params, env)
+        return cls.from_config({k: v for k, v in params.items() if k not in ("name", "_target_")}, env)
+    return make_controller(OmegaConf.create(params), env)
+
+
+def method_name(node: DictConfig, observation: str) -> str:
+    """The method's name in reports: ``controller.label``, else ``policy (<observation>)`` or the name."""
+    label = node.get("label")
+    if label:
+        return str(label)
+    name = str(node.get("name") or node._target_.rsplit(".", 1)[-1])
+    return f"{name} ({observation})" if observation != "none" else name
+
+
+def interface_view(td: TensorDictBase, keys: list) -> TensorDictBase:
+    """Only the controller's ``in_keys`` (what a robot has); a key under ``truth`` or ``clearance`` is an error."""
+    for k in keys:
+        head = k[0] if isinstance(k, tuple) else k
+        if head in FORBIDDEN_KEYS:
+            raise ValueError(f"a controller may not read {k!r} (ground truth is for metrics only)")
+    return td.select(*keys, strict=False)
+
+
+def _recovery_state(controller: Any, out: TensorDictBase) -> torch.Tensor | None:
+    """The controller's recovery switch [B] if it exposes one (``recovery_active`` key or attribute)."""
+    if "recovery_active" in out.keys():
+        return out.get("recovery_active")
+    state = getattr(controller, "recovery_active", None)
+    return state if isinstance(state, torch.Tensor) else None
+
+
+def run_batch(
+    env: Any,
+    controller: Any,
+    tasks: list[dict[str, Any]],
+    seed: int,
+    max_steps: int,
+    world_tasks: bool,
+    progress_every: int = 0,
+    label: str = "",
+) -> list[dict[str, Any]]:
+    """Run one episode per env slot (slot i: ``tasks[i]``) and return their records."""
+    k = len(tasks)
+    base = getattr(env, "base_env", env)
+    env.set_seed(int(seed))
+    reset_td = (
+        TensorDict({"task_id": torch.tensor([t["task"] for t in tasks])}, batch_size=[k]) if world_tasks else None
+    )
+    td = env.reset(reset_td)
+    controller.reset(None)
+    metrics = EpisodeMetrics(td, base.cfg.dt)
+    idle = command_to_action(torch.zeros(k, 2), base.cfg.robot).clamp(-1.0, 1.0).to(torch.float32)
+    keys = list(controller.in_keys)
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        for step in range(int(max_steps)):
+            out = controller(interface_view(td, keys))
+            action = out.get("action").to(torch.float32)
+            action = torch.where(metrics.running[:, None].to(action.device), action, idle.to(action.device))
+            td.set("action", action)
+            td = env.step(td)
+            nxt = td.get("next")
+            ended = metrics.update(nxt, _recovery_state(controller, out))
+            if bool(ended.any()):
+                controller.reset(ended)
+            if progress_every and (step + 1) % progress_every == 0:
+                print(
+                    f"evaluate{label}: step {step + 1}/{max_steps}, {int(metrics.running.sum())}/{k} running, "
+                    f"{(step + 1) * k / (time.perf_counter() - t0):.0f} env-steps/s",
+                    flush=True,
+                )
+            if metrics.all_done:
+                break
+            td = env.step_mdp(td)
+    metrics.finish()
+    return metrics.records(tasks)
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    st, bm, node = cfg.stage, cfg.get("benchmark"), cfg.get("controller")
+    if bm is None:
+        raise ValueError("stage=evaluate needs benchmark=<name> (conf/benchmark/: clinical, procedural)")
+    cls = controller_class(node)
+    run_dir = Path(str(cfg.run_dir))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    torch.set_num_threads(int(st.get("num_threads", 2)))
+    seed_everything(int(cfg.seed))
+
+    req = env_requirements(cls, node, cfg)
+    world_tasks = bm.get("kind") != "procedural"
+    env_cfg = resolved(cfg.env)
+    env_cfg.update(
+        max_steps=int(bm.max_steps),
+        goal_tolerance=float(bm.goal_tolerance),
+        collision_distance=float(bm.collision_distance),
+        world_file=str(resolve_world_file(str(bm.world_file))) if world_tasks else None,
+    )
+    tasks = select_tasks(bm)
+    size = bm.get("batch_size")
+    if not world_tasks and size is not None and int(size) < len(tasks):
+        raise ValueError("benchmark=procedural runs its episodes in one batch (batch_size: null)")
+    size = len(tasks) if size is None else int(size)
+    chunks = [tasks[i : i + size] for i in range(0, len(tasks), size)]
+    method = method_name(node, req["observation"])
+    print(f"evaluate: {method} on {bm.name}: {len(tasks)} episodes in {len(chunks)} batch(es) -> {run_dir}", flush=True)
+
+    records: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    env_steps = 0
+    for j, chunk in enumerate(chunks):
+        seed = batch_seed(int(bm.seed), [t["seed"] for t in chunk]) if world_tasks else int(bm.seed)
+        env = make_env(
+            num_envs=len(chunk),
+            observation=req["observation"],
+            device=cfg.device,
+            seed=seed,
+            config=env_cfg,
+            observation_config=req["observation_config"],
+            tracker_config=req["tracker_config"],
+            tracks=req["tracks"],
+        )
+        controller = build_controller(cls, node, env, req["observation"])
+        recs = run_batch(
+            env,
+            controller,
+            chunk,
+            seed,
+            int(bm.max_steps) + 1,
+            world_tasks,
+            progress_every=int(st.get("progress_every", 0)) if st.get("progress", True) else 0,
+            label=f" [{j + 1}/{len(chunks)}]" if len(chunks) > 1 else "",
+        )
+        env_steps += max(r["steps"] for r in recs) * len(chunk)
+        records += recs
+        env.close()
+    wall = time.perf_counter() - t0
+
+    with open(run_dir / str(st.episodes_file), "w") as f:
+        for r in records:
+            f.write(json.dumps(r) + "\n")
+    summary = {
+        "method": method,
+        "controller": str(node.get("name")),
+        "benchmark": str(bm.name),
+        "observation": req["observation"],
+        **summarize(records),
+        "wall_time_s": round(wall, 2),
+        "env_steps_per_s": round(env_steps / wall, 1) if wall > 0 else None,
+        "config": resolved(cfg),
+    }
+    (run_dir / str(st.summary_file)).write_text(json.dumps(summary, indent=2) + "\n")
+
+    def pct(x: float | None) -> str:
+        return "n/a" if x is None else f"{100 * x:.1f}%"
+
+    speed = summary["mean_success_speed"]
+    print(
+        f"evaluate: {method} on {bm.name} ({summary['episodes']} episodes, {wall:.1f} s): "
+        f"SR {pct(summary['success_rate'])} CR {pct(summary['collision_rate'])} TR {pct(summary['timeout_rate'])} "
+        f"v {'n/a' if speed is None else f'{speed:.3f}'} m/s -> {run_dir / str(st.summary_file)}",
+        flush=True,
+    )
+    return summary

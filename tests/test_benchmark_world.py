@@ -1,0 +1,251 @@
+"""The held-out clinical benchmark world (src/dugmr/worlds/clinical.yaml) and the densities extension."""
+
+from __future__ import annotations
+
+import collections
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from tensordict import TensorDict
+
+from dugmr.sim.config import EnvConfig
+from dugmr.sim.env import NavEnv
+from dugmr.sim.planner import BLOCKED_COST, cell_costs
+from dugmr.sim.worlds import FileWorld, WorldFileError, WorldSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+WORLD = ROOT / "src" / "dugmr" / "worlds" / "clinical.yaml"
+BENCH = ROOT / "conf" / "benchmark" / "clinical.yaml"
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return WorldSpec.load(WORLD)
+
+
+@pytest.fixture(scope="module")
+def env(spec):
+    """One env slot per task, every task reset once."""
+    n = len(spec.task_group)
+    e = NavEnv(EnvConfig(world_file=str(WORLD), max_steps=2000), num_envs=n, seed=0)
+    e.reset(TensorDict({"task_id": torch.arange(n)}, batch_size=[n]))
+    return e
+
+
+# --- independent numpy geometry ---------------------------------------------------------------------
+
+
+def point_seg_dist(p: np.ndarray, segs: np.ndarray) -> np.ndarray:
+    """Distances [N, S] from points [N, 2] to segments [S, 4]."""
+    a, b = segs[None, :, :2], segs[None, :, 2:]
+    ab = b - a
+    t = np.clip(((p[:, None] - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
+    return np.linalg.norm(p[:, None] - (a + t[..., None] * ab), axis=-1)
+
+
+def geometry_dist(spec: WorldSpec, p: np.ndarray) -> np.ndarray:
+    d = point_seg_dist(p, spec.segments.numpy()).min(-1)
+    c = spec.circles.numpy()
+    if len(c):
+        d = np.minimum(d, (np.linalg.norm(p[:, None] - c[None, :, :2], axis=-1) - c[None, :, 2]).min(-1))
+    return d
+
+
+# --- the file ---------------------------------------------------------------------------------------
+
+
+def test_world_file_validates_and_fits_the_default_planner(spec):
+    world = FileWorld(EnvConfig(max_steps=2000), spec)  # raises WorldFileError on any inconsistency
+    assert world.num_tasks == 90
+    assert spec.name == "clinical"
+    x0, y0, x1, y1 = spec.bounds
+    assert (x1 - x0, y1 - y0) == pytest.approx((18.0, 16.0))
+
+
+def test_three_densities_of_thirty_tasks_with_distinct_seeds(spec):
+    assert collections.Counter(spec.task_group) == {"low": 30, "medium": 30, "high": 30}
+    assert sorted(spec.densities) == ["high", "low", "medium"]
+    assert len(set(spec.task_seed.tolist())) == 90
+    # the same 30 start-goal pairs in every density (paired design), in the same order
+    tasks = {d: spec.tasks[[i for i, g in enumerate(spec.task_group) if g == d]] for d in ("low", "medium", "high")}
+    torch.testing.assert_close(tasks["low"], tasks["medium"])
+    torch.testing.assert_close(tasks["low"], tasks["high"])
+    assert len({tuple(t[:2].tolist()) for t in tasks["low"]}) == 30
+
+
+def test_densities_are_nested_and_counts_stated_in_the_file_hold(spec, env):
+    raw = yaml.safe_load(WORLD.read_text())
+    stated = {k: v["pedestrians"] for k, v in raw["densities"].items()}
+    assert stated["low"] < stated["medium"] < stated["high"]
+    mask = env.world_state()["ped_mask"]  # [90, P]: who is present in each task
+    present = {d: mask[[i for i, g in enumerate(spec.task_group) if g == d]] for d in stated}
+    for d, m in present.items():
+        assert (m.sum(-1) == stated[d]).all(), d
+    low, med, high = (present[d][0] for d in ("low", "medium", "high"))
+    assert bool((low <= med).all()) and bool((med <= high).all())  # low is a subset of medium of high
+
+
+def test_start_and_goal_in_free_space_inside_the_floor(spec):
+    x0, y0, x1, y1 = spec.bounds
+    for pts in (spec.tasks[:, :2].numpy(), spec.tasks[:, 3:5].numpy()):
+        assert (geometry_dist(spec, pts) >= 0.45).all()  # the generator's MIN_CLEARANCE
+        assert ((pts > [x0, y0]) & (pts < [x1, y1])).all()
+
+
+def test_every_task_reachable_by_the_planner(spec, env):
+    assert bool(env.planner.reachable(env.world_state()).all())
+
+
+def test_every_task_connected_in_free_cells_by_an_independent_flood_fill(spec, env):
+    """Free cells (>= blocked_distance from the geometry) connect start and goal (own BFS, not the planner)."""
+    s = env.world_state()
+    cfg = env.cfg.planner
+    cost = cell_costs({k: s[k][:1] for k in ("origin", "segments", "seg_mask", "circles", "circ_mask")}, cfg)[0]
+    free = (cost < BLOCKED_COST).numpy()
+    rows, cols = free.shape
+    origin = s["origin"][0].numpy()
+
+    def cell(p):
+        c = np.floor((np.asarray(p) - origin) / cfg.resolution).astype(int)
+        return int(c[1]), int(c[0])
+
+    def component(start):
+        seen = np.zeros_like(free)
+        stack = [start]
+        seen[start] = True
+        while stack:
+            r, c = stack.pop()
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < rows and 0 <= cc < cols and free[rr, cc] and not seen[rr, cc]:
+                        seen[rr, cc] = True
+                        stack.append((rr, cc))
+        return seen
+
+    comps: list[np.ndarray] = []
+    for t in spec.tasks.numpy():
+        a, b = cell(t[:2]), cell(t[3:5])
+        assert free[a] and free[b]
+        comp = next((c for c in comps if c[a]), None)
+        if comp is None:
+            comp = component(a)
+            comps.append(comp)
+        assert comp[b], f"goal {t[3:5]} not connected to start {t[:2]}"
+    assert len(comps) == 1  # the whole floor is one connected free space
+
+
+def test_pedestrian_routes_clear_of_the_geometry(spec):
+    for j, r in enumerate(spec.routes):
+        r = r.numpy()
+        pts = np.concatenate(
+            [a + np.linspace(0, 1, 200)[:, None] * (b - a) for a, b in zip(r[:-1], r[1:], strict=True)]
+        )
+        assert geometry_dist(spec, pts).min() > float(spec.ped_radius[j]), f"pedestrian {j}"
+
+
+def test_pedestrians_wait_and_cross(spec):
+    assert (spec.ped_wait > 0).all() and float(spec.ped_wait.max()) >= 15.0  # waiting at route ends
+    # crossing: some route crosses the main corridor H1 (y 7-9) from a room into it or through it
+    crosses = [bool((r[:, 1] < 7.0).any() and (r[:, 1] > 7.0).any()) for r in spec.routes]
+    assert sum(crosses) >= 3
+
+
+def test_benchmark_terminal_conditions():
+    bm = yaml.safe_load(BENCH.read_text())
+    dt = EnvConfig().dt
+    assert bm["max_steps"] == 2000 and bm["max_steps"] * dt == pytest.approx(200.0)
+    assert bm["goal_tolerance"] == 0.25 and bm["collision_distance"] == 0.19
+    assert bm["world_file"] == "clinical.yaml" and bm["densities"] == ["low", "medium", "high"]
+
+
+@pytest.mark.slow
+def test_episode_times_out_after_exactly_2000_steps(spec):
+    """A robot standing still in an empty world copy times out at step 2000 (= 200 s), not before or after."""
+    from dugmr.benchmark.metrics import EpisodeMetrics
+
+    e = NavEnv(EnvConfig(world_file=str(WORLD), max_steps=2000), num_envs=2, seed=0)
+    e.generator._presence[:] = False  # no pedestrians: nothing can hit the robot
+    td = e.reset(TensorDict({"task_id": torch.tensor([0, 45])}, batch_size=[2]))
+    m = EpisodeMetrics(td, e.cfg.dt)
+    for _ in range(2005):
+        td["action"] = torch.tensor([[-1.0, 0.0], [-1.0, 0.0]])
+        td = e.step(td)
+        m.update(td["next"])
+        td = e.step_mdp(td)
+    assert m.outcome.tolist() == [2, 2] and m.steps.tolist() == [2000, 2000]
+
+
+def test_no_training_config_or_code_names_the_benchmark_world():
+    training = [
+        ROOT / "src" / "dugmr" / "stages" / "nominal_ppo.py",
+        ROOT / "conf" / "stage" / "nominal.yaml",
+        *(ROOT / "conf" / "env").glob("*.yaml"),
+        *(ROOT / "conf" / "experiment").glob("*.yaml"),
+    ]
+    for f in training:
+        assert "clinical" not in f.read_text(), f
+
+
+@pytest.mark.slow
+def test_generator_reproduces_the_committed_file():
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "make_clinical_world.py"), "--check"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+# --- the densities extension of the world-file format -------------------------------------------------
+
+BASE = """
+segments: [[0, 0, 6, 0], [6, 0, 6, 2], [6, 2, 0, 2], [0, 2, 0, 0]]
+pedestrians:
+  - {route: [[4.5, 1.4], [1.5, 1.4]], group: [low, high]}
+  - {route: [[1.5, 0.6], [4.5, 0.6]], group: high}
+tasks:
+  - {start: [0.5, 1.0, 0.0], goal: [5.5, 1.0], group: low}
+  - {start: [0.5, 1.0, 0.0], goal: [5.5, 1.0], group: high}
+"""
+
+
+def load(text: str) -> WorldSpec:
+    return WorldSpec.from_dict(yaml.safe_load(textwrap.dedent(text)))
+
+
+def test_group_lists_and_stated_counts():
+    spec = load(BASE + "densities: {low: {pedestrians: 1}, high: {pedestrians: 2, description: busy}}\n")
+    assert spec.ped_groups == [("low", "high"), ("high",)]
+    assert spec.densities["high"] == {"pedestrians": 2, "description": "busy"}
+    world = FileWorld(EnvConfig(), spec)
+    td = world.sample(2, torch.Generator().manual_seed(0), task_id=torch.tensor([0, 1]))
+    assert td["ped_mask"].tolist() == [[True, False], [True, True]]
+
+
+@pytest.mark.parametrize(
+    "densities, message",
+    [
+        ("densities: {low: {pedestrians: 2}, high: {pedestrians: 2}}\n", "densities.low.pedestrians=2"),
+        ("densities: {low: {}}\n", "not a density"),
+        ("densities: {low: {people: 1}, high: {}}\n", "unknown field"),
+        ("densities: [low, high]\n", "must map density names"),
+    ],
+)
+def test_densities_block_is_validated(densities, message):
+    with pytest.raises(WorldFileError, match=message):
+        load(BASE + densities)
+
+
+def test_empty_group_list_is_rejected():
+    text = BASE.replace("group: [low, high]", "group: []")
+    with pytest.raises(WorldFileError, match="group"):
+        load(text)

@@ -86,7 +86,9 @@ class Controller(TensorDictModuleBase):
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         action = self.act(td)
         if action.shape != (*td.batch_size, 2):
-            raise ValueError(f"{type(self).__name__}.act returned shape {tuple(action.shape)}; expected {(*td.batch_size, 2)}")
+            raise ValueError(
+                f"{type(self).__name__}.act returned shape {tuple(action.shape)}; expected {(*td.batch_size, 2)}"
+            )
         td.set(ACTION_KEY, action.clamp(-1.0, 1.0).to(torch.float32))
         return td
 

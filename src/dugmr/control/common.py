@@ -1,0 +1,133 @@
+"""Helpers the classical baselines share: scan points, a local costmap from the scan, limit windows.
+
+Everything is batched over environments (first dimension B) and runs in the robot frame (x forward, y left).
+
+The costmap follows Nav2's local costmap (``nav2_costmap_2d``): a rolling window centred on the robot
+(``nav2_params.yaml`` of the TurtleBot3 bring-up: width = height = 3 m, resolution 0.05 m) whose obstacle
+layer marks the scan's returns, and an inflation layer with the cost of ``InflationLayer::computeCost``::
+
+    cost(d) = 254                                   d == 0                 (LETHAL_OBSTACLE)
+              253                                   d <= inscribed radius  (INSCRIBED_INFLATED_OBSTACLE)
+              252 * exp(-cost_scaling_factor * (d - inscribed))   d <= inflation_radius
+              0                                     otherwise
+
+Departure: the distance ``d`` is the exact distance from a cell centre to the nearest return (not to the
+nearest marked cell) and a query point reads the distance bilinearly interpolated between cell centres
+(``grid_sample``) rather than its cell's value, which removes most of the 0.05 m quantisation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from dugmr.sim.config import RobotConfig
+
+LETHAL = 254.0
+INSCRIBED = 253.0
+FAR = 1.0e3  # m, the distance recorded where no return exists (finite so that interpolation stays finite)
+
+
+def scan_points(scan: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Points [B, R, 2] (robot frame) and validity [B, R] of a scan; beam i points at i * 2 pi / R.
+
+    A return is valid when it is finite and positive (inf and NaN are invalid); invalid points are 0.
+    """
+    b, r = scan.shape
+    ang = torch.arange(r, device=scan.device, dtype=torch.float32) * (2 * math.pi / r)
+    rng = scan.to(torch.float32)
+    valid = torch.isfinite(rng) & (rng > 0)
+    rng = torch.where(valid, rng, torch.zeros_like(rng))
+    pts = torch.stack([rng * torch.cos(ang), rng * torch.sin(ang)], dim=-1)
+    return pts, valid
+
+
+def blind(scan: torch.Tensor) -> torch.Tensor:
+    """[B] bool: the scan has no valid return at all (a failed sensor; every baseline then stops)."""
+    return ~(torch.isfinite(scan) & (scan > 0)).any(dim=-1)
+
+
+def distance_grid(
+    points: torch.Tensor, valid: torch.Tensor, cells: int, resolution: float, chunk_elems: int = 4_000_000
+) -> torch.Tensor:
+    """[B, cells, cells] distance (m) from each cell centre to the nearest valid point, indexed [b, iy, ix].
+
+    Cell (iy, ix) has its centre at ``((ix + 0.5) res - half, (iy + 0.5) res - half)``, ``half = cells res / 2``.
+    Computed in chunks of environments so that the pairwise table stays below ``chunk_elems`` entries.
+    """
+    b, r, _ = points.shape
+    half = cells * resolution / 2
+    c = (torch.arange(cells, device=points.device, dtype=torch.float32) + 0.5) * resolution - half
+    gy, gx = torch.meshgrid(c, c, indexing="ij")
+    centres = torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1)  # [N, 2]
+    far = torch.full_like(points, 1.0e4)
+    pts = torch.where(valid[..., None], points, far)
+    step = max(1, chunk_elems // max(1, centres.shape[0] * r))
+    out = []
+    for i in range(0, b, step):
+        p = pts[i : i + step]
+        d = torch.cdist(centres.expand(p.shape[0], -1, -1), p).amin(dim=-1)  # [b', N]
+        out.append(d)
+    d = torch.cat(out, dim=0).clamp(max=FAR)
+    return d.reshape(b, cells, cells)
+
+
+def sample_grid(grid: torch.Tensor, xy: torch.Tensor, resolution: float) -> torch.Tensor:
+    """Bilinear read of ``grid`` [B, N, N] ([b, iy, ix]) at robot-frame points ``xy`` [B, ..., 2] -> [B, ...].
+
+    Points outside the window read the border value (``padding_mode="border"``).
+    """
+    b, n, _ = grid.shape
+    half = n * resolution / 2
+    shape = xy.shape[:-1]
+    g = (xy.reshape(b, 1, -1, 2) / half).to(grid.dtype)  # normalised: -1/+1 are the window's outer edges
+    out = F.grid_sample(grid[:, None], g, mode="bilinear", padding_mode="border", align_corners=False)
+    return out.reshape(shape)
+
+
+def inflation_cost(
+    d: torch.Tensor, inscribed: float, inflation_radius: float, cost_scaling_factor: float
+) -> torch.Tensor:
+    """Nav2 ``InflationLayer::computeCost`` of distance ``d`` (m) to the nearest obstacle, 0-254 (see module)."""
+    free = 252.0 * torch.exp(-cost_scaling_factor * (d - inscribed))
+    cost = torch.where(d <= inflation_radius, free, torch.zeros_like(d))
+    cost = torch.where(d <= inscribed, torch.full_like(d, INSCRIBED), cost)
+    return torch.where(d <= 0, torch.full_like(d, LETHAL), cost)
+
+
+def accel_window(prev: torch.Tensor, robot: RobotConfig, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reachable commands in one step from ``prev`` [B, 2]: (low [B, 2], high [B, 2]) inside the limits.
+
+    The window is ``prev +- acc * dt`` clipped to v in [0, v_max], w in [-w_max, w_max] (Fox et al.'s
+    dynamic window V_d intersected with the admissible set V_s). ``prev`` outside the limits is clipped first.
+    """
+    v0 = prev[:, 0].clamp(0.0, robot.v_max)
+    w0 = prev[:, 1].clamp(-robot.w_max, robot.w_max)
+    dv, dw = robot.acc_v * dt, robot.acc_w * dt
+    lo = torch.stack([(v0 - dv).clamp(min=0.0), (w0 - dw).clamp(min=-robot.w_max)], dim=-1)
+    hi = torch.stack([(v0 + dv).clamp(max=robot.v_max), (w0 + dw).clamp(max=robot.w_max)], dim=-1)
+    return lo, hi
+
+
+def clamp_command(command: torch.Tensor, robot: RobotConfig) -> torch.Tensor:
+    """(v, w) [B, 2] clipped to v in [0, v_max], w in [-w_max, w_max]; NaN becomes 0 (stop)."""
+    command = torch.nan_to_num(command, nan=0.0)
+    v = command[:, 0].clamp(0.0, robot.v_max)
+    w = command[:, 1].clamp(-robot.w_max, robot.w_max)
+    return torch.stack([v, w], dim=-1)
+
+
+def wrap(a: torch.Tensor) -> torch.Tensor:
+    """Angle wrapped to [-pi, pi)."""
+    return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+
+
+def point_segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Distance from points ``p`` [..., 2] to the segments a-b (``a``, ``b`` broadcastable to ``p``)."""
+    ab = b - a
+    t = ((p - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp(min=1e-12)
+    t = t.clamp(0.0, 1.0)
+    q = a + t[..., None] * ab
+    return torch.linalg.vector_norm(p - q, dim=-1)

@@ -136,6 +136,6 @@ def summarize(records: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     densities: list[str] = []
     for r in records:
         if r.get("density") not in densities:
-            densities.append(r.get("density"))
+            densities.append(str(r.get("density")))
     out["per_density"] = {str(d): _rates([r for r in records if r.get("density") == d]) for d in densities}
     return out

@@ -67,7 +67,7 @@ class Controller(TensorDictModuleBase):
                 params["dt"] = float(base_cfg.dt)
             if "footprint_radius" in names and "footprint_radius" not in params:
                 params["footprint_radius"] = float(base_cfg.collision_distance)
-        config = from_dict(cls.config_cls, params, prefix="controller.")
+        config: Any = from_dict(cls.config_cls, params, prefix="controller.")
         return cls(config, robot=robot)  # type: ignore[call-arg]
 
     def __init__(self, in_keys: Sequence, robot: RobotConfig | None = None) -> None:

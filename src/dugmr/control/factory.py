@@ -47,7 +47,7 @@ def make_controller(node: Mapping[str, Any], env: Any = None) -> Controller:
             raise ConfigError(f"controller node needs _target_ or a name in {sorted(CONTROLLERS)}; got name={name!r}")
         target = CONTROLLERS[name]
     cls = resolve(target)
-    return cls.from_config(_plain(params), env)
+    return cls.from_config(_plain(params), env)  # type: ignore[attr-defined]  # a Controller subclass
 
 
 def _plain(value: Any) -> Any:

@@ -240,13 +240,13 @@ class MPPIController(Controller):
             new_seq.append(q)
             ok.append(k)
         seq = torch.cat(new_seq, dim=0)
-        ok = torch.cat(ok, dim=0) & ~common.blind(scan)
-        seq = torch.where(ok[:, None, None], seq, torch.zeros_like(seq))
+        feasible = torch.cat(ok, dim=0) & ~common.blind(scan)
+        seq = torch.where(feasible[:, None, None], seq, torch.zeros_like(seq))
         self.sequence = seq
         lo, hi = common.accel_window(prev, r, c.dt)
-        command = torch.where(ok[:, None], seq[:, 0], torch.zeros_like(prev))
+        command = torch.where(feasible[:, None], seq[:, 0], torch.zeros_like(prev))
         command = torch.maximum(torch.minimum(command, hi), lo)
-        return {"command": command, "ok": ok, "sequence": seq}
+        return {"command": command, "ok": feasible, "sequence": seq}
 
     def _optimise(
         self, seq: torch.Tensor, prev: torch.Tensor, goal: torch.Tensor, final: torch.Tensor, dist: torch.Tensor

@@ -551,7 +551,7 @@ def _densities(
         bad = [x for x in g if x not in out]
         if bad:
             raise WorldFileError(f"pedestrians[{i}].group {bad} is not a density; densities: {sorted(out)}")
-    for i, g in enumerate(task_groups):
+    for i, g in enumerate(task_groups):  # type: ignore[assignment]  # a task's group is one name
         if g not in out:
             raise WorldFileError(f"tasks[{i}].group={g!r} is not a density; densities: {sorted(out)}")
     return out

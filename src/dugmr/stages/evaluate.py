@@ -64,7 +64,7 @@ def select_tasks(bm: DictConfig | dict) -> list[dict[str, Any]]:
         # a different batch, hence different worlds; choose fewer episodes with benchmark.episodes instead.
         if wanted is not None or per is not None:
             raise ValueError("benchmark=procedural: set benchmark.episodes=<n>, not tasks / tasks_per_density")
-        n = int(bm.get("episodes"))
+        n = int(bm.get("episodes"))  # type: ignore[arg-type]  # checked above
         name = densities[0] if densities else "procedural"
         return [{"task": i, "density": name, "seed": int(bm["seed"])} for i in range(n)]
     spec = WorldSpec.load(resolve_world_file(str(bm["world_file"])))
@@ -152,12 +152,12 @@ def build_controller(cls: type, node: DictConfig, env: Any, observation: str) ->
         from dugmr.stages.nominal_ppo import load_policy
 
         actor = load_policy(policy_checkpoint(node), observation, env)
-        return cls.from_config({"actor": actor}, env)
+        return cls.from_config({"actor": actor}, env)  # type: ignore[attr-defined]
     params = {k: v for k, v in resolved(node).items() if k not in ("label",)}
     try:
         from dugmr.control.factory import make_controller
     except ImportError:  # the factory's contract: import _target_, call its from_config(params, env)
-        return cls.from_config({k: v for k, v in params.items() if k not in ("name", "_target_")}, env)
+        return cls.from_config({k: v for k, v in params.items() if k not in ("name", "_target_")}, env)  # type: ignore[attr-defined]
     return make_controller(OmegaConf.create(params), env)
 
 

@@ -27,6 +27,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import Composite
 from torchrl.envs import EnvBase, ExcludeTransform, RewardSum, StepCounter
@@ -88,7 +89,7 @@ def build_env(cfg: DictConfig, num_envs: int, seed: int, exclude: list[str] | No
     return env
 
 
-def bootstrap_values(critic: torch.nn.Module, batch: TensorDictBase) -> None:
+def bootstrap_values(critic: TensorDictModuleBase, batch: TensorDictBase) -> None:
     """Write V(s_t) and V(s_{t+1}) into a ``[B, T]`` batch with one critic pass over the T root observations.
 
     Inside a trajectory s_{t+1} is the next root observation, so V(s_{t+1}) = V(s_t+1); only where a step

@@ -81,7 +81,7 @@ def adopt_policy_config(cfg: DictConfig, policy: Path, setting: str | None) -> t
     OmegaConf.set_struct(cfg, False)
     for k in SECTIONS:
         if k in saved:
-            cfg[k] = saved[k]
+            cfg[k] = saved[k]  # type: ignore[index]  # cfg is a DictConfig
     return cfg, src
 
 

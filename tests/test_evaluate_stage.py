@@ -321,18 +321,26 @@ def test_report_renders_table_from_two_summaries(tmp_path):
     _fake_summary(tmp_path / "runs" / "a", "dwa", 0.5, 0.2, 0.1234)
     _fake_summary(tmp_path / "runs" / "b", "stop", 0.0, 0.3, None)
     _fake_summary(tmp_path / "runs" / "c", "dwa", 0.9, 0.0, 0.2, benchmark="procedural", episodes=64)
-    out = tmp_path / "table.md"
+    out, tex = tmp_path / "table.md", tmp_path / "table.tex"
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(
             config_name="config",
-            overrides=["stage=report", f"stage.runs=[{tmp_path}/runs/*]", f"stage.output={out}", "run_dir=x"],
+            overrides=[
+                "stage=report",
+                f"stage.runs=[{tmp_path}/runs/*]",
+                f"stage.output={out}",
+                f"stage.output_tex={tex}",
+                "run_dir=x",
+            ],
         )
     result = report.run(cfg)
     assert len(result["runs"]) == 2  # the procedural one is filtered out (stage.benchmark=clinical)
+    assert result["output_tex"] == str(tex) and r"\quad dwa (ours, 90 ep.)" in tex.read_text()
     lines = out.read_text().splitlines()
     rows = [ln for ln in lines if ln.startswith("| ")]
     i = rows.index("| External | DWA | paper (Isaac Sim, 90 ep.) | 51.1% | 15.6% | 33.3% | 0.150 |")
-    assert rows[i + 1] == "|  | dwa | ours (clinical, 90 ep.) | 50.0% | 20.0% | 30.0% | 0.123 |"
+    # our best values per column are bold (SR, speed higher; CR, TR lower is better)
+    assert rows[i + 1] == "|  | dwa | ours (clinical, 90 ep.) | **50.0%** | **20.0%** | **30.0%** | **0.123** |"
     assert "| Ours only | stop | ours (clinical, 90 ep.) | 0.0% | 30.0% | 70.0% | – |" in rows
     assert "|  | DUGM + recovery | paper (Isaac Sim, 90 ep.) | 76.7% | 13.3% | 10.0% | 0.138 |" in rows
     assert "| dwa | clinical | low | 30 | 60.0% | 10.0% | 30.0% | 0.200 |" in rows

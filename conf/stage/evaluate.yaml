@@ -13,3 +13,4 @@ progress: true                # a line every progress_every steps
 progress_every: 200
 episodes_file: episodes.jsonl
 summary_file: summary.json
+near_ped_distance: 0.45     # m: 'near a pedestrian' = a pedestrian surface within this of the robot centre (docs/metrics.md)

@@ -6,6 +6,7 @@ _target_: dugmr.stages.report.run
 runs: ["runs/evaluate/*"]     # globs of run directories (or of summary.json files)
 benchmark: clinical           # only summaries of this benchmark; null = all
 output: docs/results_table.md
+output_tex: docs/results_table.tex   # Table I's layout as LaTeX (booktabs); null = skip
 # our method (summary's "method") -> the paper's Table I row it reproduces
 paper_rows:
   dwa: DWA

@@ -4,7 +4,7 @@ The evaluation loop itself is the stage ``dugmr stage=evaluate`` (:mod:`dugmr.st
 table is rendered by ``dugmr stage=report`` (:mod:`dugmr.stages.report`).
 """
 
-from dugmr.benchmark.metrics import OUTCOMES, EpisodeMetrics, summarize
+from dugmr.benchmark.metrics import OUTCOMES, EpisodeMetrics, summarize, wilson_interval
 from dugmr.benchmark.paper import PAPER_TABLE_I, PaperRow
 
-__all__ = ["OUTCOMES", "PAPER_TABLE_I", "EpisodeMetrics", "PaperRow", "summarize"]
+__all__ = ["OUTCOMES", "PAPER_TABLE_I", "EpisodeMetrics", "PaperRow", "summarize", "wilson_interval"]

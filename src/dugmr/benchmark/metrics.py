@@ -6,7 +6,11 @@ whole batch is done). Metrics may read ``truth/*`` and ``clearance``; controller
 
 Per episode: outcome, steps and time, path length (sum of the robot's displacements), mean executed linear
 velocity (odometry ``v``, the paper's speed), minimum surface clearance (robot surface to the nearest wall,
-furnishing or pedestrian), and recovery activations / steps when the controller exposes its switch state.
+furnishing or pedestrian), and recovery activations / steps when the controller exposes its switch state;
+also the straight-line start-goal distance and path efficiency, time to goal, time near pedestrians (a
+pedestrian surface within ``near_ped_distance`` of the robot centre), mean absolute jerk of the executed
+``v`` and ``w``, and the fraction of steps in recovery. Rates get 95 % Wilson score intervals.
+Definitions: docs/metrics.md.
 """
 
 from __future__ import annotations
@@ -20,14 +24,28 @@ from tensordict import TensorDictBase
 
 OUTCOMES = ("success", "collision", "timeout")
 _RUNNING = -1
+NEAR_PED_DISTANCE = 0.45  # m, robot centre to the nearest pedestrian surface (docs/metrics.md)
+Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
+
+
+def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float] | None:
+    """The Wilson score interval of a binomial proportion ``k / n`` (95 % by default); None when ``n == 0``."""
+    if n <= 0:
+        return None
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 class EpisodeMetrics:
     """Accumulate metrics of ``b`` episodes, one per env slot, from the reset output ``td0`` onwards."""
 
-    def __init__(self, td0: TensorDictBase, dt: float) -> None:
+    def __init__(self, td0: TensorDictBase, dt: float, near_ped_distance: float = NEAR_PED_DISTANCE) -> None:
         b = int(td0.batch_size[0])
         self.b, self.dt = b, float(dt)
+        self.near_ped_distance = float(near_ped_distance)
         self.outcome = torch.full((b,), _RUNNING, dtype=torch.long)
         self.steps = torch.zeros(b, dtype=torch.long)
         self.path = torch.zeros(b, dtype=torch.float64)
@@ -37,6 +55,38 @@ class EpisodeMetrics:
         self.recovery_steps: torch.Tensor | None = None
         self.recovery_activations: torch.Tensor | None = None
         self._recovery_prev = torch.zeros(b, dtype=torch.bool)
+        # straight-line start-goal distance: the reset's goal in the robot frame (its norm is frame-free)
+        goal = td0.get("final_goal", None)
+        self.straight: torch.Tensor | None = (
+            None if goal is None else torch.linalg.vector_norm(goal.to(torch.float64).cpu(), dim=-1).reshape(b)
+        )
+        # time near pedestrians (needs truth/ped_*; None when the env does not give them)
+        self.near_steps: torch.Tensor | None = None
+        # jerk of the executed command (odom v, w): finite differences over consecutive steps
+        self._cmd = self._command(td0)
+        self._acc = torch.zeros(b, 2, dtype=torch.float64)
+        self.jerk_sum = torch.zeros(b, 2, dtype=torch.float64)
+        self.jerk_n = torch.zeros(b, dtype=torch.long)
+
+    @staticmethod
+    def _command(td: TensorDictBase) -> torch.Tensor:
+        """The executed command (v, w) [B, 2] from odometry (zeros where odom has no w column)."""
+        odom = td.get("odom").to(torch.float64).cpu()
+        cmd = torch.zeros(odom.shape[0], 2, dtype=torch.float64)
+        cmd[:, : min(2, odom.shape[1] - 3)] = odom[:, 3:5]
+        return cmd
+
+    def _near_ped(self, nxt: TensorDictBase, xy: torch.Tensor) -> torch.Tensor | None:
+        """[B] bool: some present pedestrian's surface is within ``near_ped_distance`` of the robot centre."""
+        keys = [("truth", k) for k in ("ped_pos", "ped_radius", "ped_mask")]
+        if any(k not in nxt.keys(True) for k in keys):
+            return None
+        pos, rad, mask = (nxt.get(k).cpu() for k in keys)
+        if pos.shape[1] == 0:
+            return torch.zeros(self.b, dtype=torch.bool)
+        d = torch.linalg.vector_norm(pos.to(torch.float64) - xy[:, None, :], dim=-1) - rad.to(torch.float64)
+        d = torch.where(mask.to(torch.bool), d, torch.full_like(d, math.inf))
+        return d.min(dim=1).values <= self.near_ped_distance
 
     @property
     def running(self) -> torch.Tensor:
@@ -56,6 +106,18 @@ class EpisodeMetrics:
         self.path += torch.where(running, step_len, torch.zeros_like(step_len))
         v = nxt.get("odom")[:, 3].to(torch.float64)
         self.v_sum += torch.where(running, v, torch.zeros_like(v))
+        near = self._near_ped(nxt, pose.cpu())
+        if near is not None:
+            if self.near_steps is None:
+                self.near_steps = torch.zeros(b, dtype=torch.long)
+            self.near_steps += (running & near).long()
+        cmd = self._command(nxt)
+        acc = (cmd - self._cmd) / self.dt
+        has_jerk = running & (self.steps >= 1)  # a jerk needs two accelerations, i.e. the second step on
+        jerk = (acc - self._acc).abs() / self.dt
+        self.jerk_sum += torch.where(has_jerk[:, None], jerk, torch.zeros_like(jerk))
+        self.jerk_n += has_jerk.long()
+        self._cmd, self._acc = cmd, acc
         self.steps += running.long()
         clr = nxt.get("clearance").reshape(b).to(torch.float64)
         self.min_clearance = torch.where(running, torch.minimum(self.min_clearance, clr), self.min_clearance)
@@ -83,6 +145,10 @@ class EpisodeMetrics:
         out = []
         for i in range(self.b):
             n = int(self.steps[i])
+            path = float(self.path[i])
+            straight = None if self.straight is None else float(self.straight[i])
+            success = int(self.outcome[i]) == 0
+            jn = int(self.jerk_n[i])
             rec: dict[str, Any] = dict(extra[i])
             rec.update(
                 outcome=OUTCOMES[int(self.outcome[i])] if int(self.outcome[i]) >= 0 else "running",
@@ -93,6 +159,16 @@ class EpisodeMetrics:
                 min_clearance_m=round(float(self.min_clearance[i]), 4),
                 recovery_activations=None if self.recovery_activations is None else int(self.recovery_activations[i]),
                 recovery_steps=None if self.recovery_steps is None else int(self.recovery_steps[i]),
+                straight_line_m=None if straight is None else round(straight, 4),
+                path_efficiency=round(straight / path, 5) if success and straight is not None and path > 0 else None,
+                time_to_goal_s=round(n * self.dt, 3) if success else None,
+                near_ped_steps=None if self.near_steps is None else int(self.near_steps[i]),
+                near_ped_time_s=None if self.near_steps is None else round(int(self.near_steps[i]) * self.dt, 3),
+                jerk_v_mps3=round(float(self.jerk_sum[i, 0]) / jn, 5) if jn else None,
+                jerk_w_radps3=round(float(self.jerk_sum[i, 1]) / jn, 5) if jn else None,
+                recovery_fraction=(
+                    None if self.recovery_steps is None else (int(self.recovery_steps[i]) / n if n else 0.0)
+                ),
             )
             out.append(rec)
         return out
@@ -100,6 +176,21 @@ class EpisodeMetrics:
 
 def _mean(xs: list[float]) -> float | None:
     return sum(xs) / len(xs) if xs else None
+
+
+def _vals(records: Iterable[Mapping[str, Any]], key: str) -> list[float]:
+    """The finite, non-null values of ``key`` over ``records``."""
+    out = []
+    for r in records:
+        x = r.get(key)
+        if x is not None and math.isfinite(float(x)):
+            out.append(float(x))
+    return out
+
+
+def _ci(k: int, n: int) -> list[float] | None:
+    iv = wilson_interval(k, n)
+    return None if iv is None else [round(iv[0], 6), round(iv[1], 6)]
 
 
 def _rates(records: list[Mapping[str, Any]]) -> dict[str, Any]:
@@ -126,6 +217,24 @@ def _rates(records: list[Mapping[str, Any]]) -> dict[str, Any]:
         out["recovery_step_share"] = sum(int(r["recovery_steps"] or 0) for r in records) / max(
             1, sum(int(r["steps"]) for r in records)
         )
+    near = [r for r in records if r.get("near_ped_steps") is not None]
+    rec = [r for r in records if r.get("recovery_activations") is not None]
+    out.update(
+        success_rate_ci95=_ci(count["success"], n),
+        collision_rate_ci95=_ci(count["collision"], n),
+        timeout_rate_ci95=_ci(count["timeout"], n),
+        mean_time_to_goal=_mean(_vals(succ, "time_to_goal_s")),
+        mean_path_length=_mean(_vals(records, "path_length_m")),
+        mean_success_path_efficiency=_mean(_vals(succ, "path_efficiency")),
+        min_min_clearance=min(_vals(records, "min_clearance_m"), default=None),
+        mean_near_ped_time=_mean(_vals(near, "near_ped_time_s")),
+        near_ped_time_share=(
+            sum(int(r["near_ped_steps"]) for r in near) / max(1, sum(int(r["steps"]) for r in near)) if near else None
+        ),
+        mean_jerk_v=_mean(_vals(records, "jerk_v_mps3")),
+        mean_jerk_w=_mean(_vals(records, "jerk_w_radps3")),
+        mean_recovery_fraction=_mean(_vals(rec, "recovery_fraction")) if rec else None,
+    )
     return out
 
 

@@ -12,8 +12,9 @@ Steps (docs/benchmark.md):
 3. Tasks run batched, one episode per env slot; a slot whose episode ended idles (zero command) until the
    batch is done, and the controller is ``reset`` for it. The controller gets only its ``in_keys`` (never
    ``truth/*`` or ``clearance``, which the metrics read).
-4. Writes ``run_dir/episodes.jsonl`` (one record per episode), ``run_dir/summary.json`` (SR, CR, TR, mean
-   successful speed, overall and per density, and the resolved config) and ``run_dir/config.yaml``.
+4. Writes ``run_dir/episodes.jsonl`` (one record per episode), ``run_dir/summary.json`` (SR, CR, TR with
+   95 % Wilson intervals, mean successful speed, the crowd-navigation metrics of docs/metrics.md, overall and
+   per density, and the resolved config) and ``run_dir/config.yaml``.
 
 Determinism: a batch's env is seeded with a hash of the benchmark seed and the seeds of the batch's tasks
 (the env has one noise generator per batch, so a task's LiDAR noise depends on its batch: with the default
@@ -33,7 +34,7 @@ from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
-from dugmr.benchmark.metrics import EpisodeMetrics, summarize
+from dugmr.benchmark.metrics import NEAR_PED_DISTANCE, EpisodeMetrics, summarize
 from dugmr.envs import make_env
 from dugmr.sim.robot import command_to_action
 from dugmr.sim.worlds import WorldSpec
@@ -196,6 +197,7 @@ def run_batch(
     world_tasks: bool,
     progress_every: int = 0,
     label: str = "",
+    near_ped_distance: float = NEAR_PED_DISTANCE,
 ) -> list[dict[str, Any]]:
     """Run one episode per env slot (slot i: ``tasks[i]``) and return their records."""
     k = len(tasks)
@@ -206,7 +208,7 @@ def run_batch(
     )
     td = env.reset(reset_td)
     controller.reset(None)
-    metrics = EpisodeMetrics(td, base.cfg.dt)
+    metrics = EpisodeMetrics(td, base.cfg.dt, near_ped_distance)
     idle = command_to_action(torch.zeros(k, 2), base.cfg.robot).clamp(-1.0, 1.0).to(torch.float32)
     keys = list(controller.in_keys)
     t0 = time.perf_counter()
@@ -288,6 +290,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             world_tasks,
             progress_every=int(st.get("progress_every", 0)) if st.get("progress", True) else 0,
             label=f" [{j + 1}/{len(chunks)}]" if len(chunks) > 1 else "",
+            near_ped_distance=float(st.get("near_ped_distance", NEAR_PED_DISTANCE)),
         )
         env_steps += max(r["steps"] for r in recs) * len(chunk)
         records += recs

@@ -4,7 +4,10 @@ Collects ``summary.json`` of every run directory matched by ``stage.runs`` (glob
 ``summary.json`` files), keeps those of ``stage.benchmark`` (all when null) and writes ``stage.output``:
 the paper's Table I rows (its Isaac Sim benchmark) each followed by our runs of the same method
 (``stage.paper_rows`` maps our method names to the paper's), then our methods the paper has no row for,
-then our results per crowd density. Paper rows and ours are labelled in a Source column.
+then our results per crowd density. Paper rows and ours are labelled in a Source column. Among our rows the
+best value of each column is marked (bold; SR and speed higher is better, CR and TR lower), and our rates show
+their 95 % Wilson score interval when the summary has one (``*_rate_ci95``). ``stage.output_tex`` (null to
+skip) also writes Table I's layout (Group, Method, SR, CR, TR, v̄) as a LaTeX ``table`` (booktabs).
 """
 
 from __future__ import annotations
@@ -46,6 +49,52 @@ def speed(x: float | None) -> str:
     return "–" if x is None else f"{float(x):.3f}"
 
 
+# (summary key, higher is better) of Table I's columns
+COLUMNS: tuple[tuple[str, bool], ...] = (
+    ("success_rate", True),
+    ("collision_rate", False),
+    ("timeout_rate", False),
+    ("mean_success_speed", True),
+)
+
+
+def _shown(key: str, x: float) -> float:
+    """The value as displayed (rates in % to 0.1, speed to 0.001): ties in the table are ties in marking."""
+    return round(100 * float(x), 1) if key.endswith("_rate") else round(float(x), 3)
+
+
+def best_values(summaries: Sequence[Mapping[str, Any]]) -> dict[str, float | None]:
+    """Per column, the best displayed value among ``summaries`` (our rows); None when no row has one."""
+    out: dict[str, float | None] = {}
+    for key, higher in COLUMNS:
+        vals = [_shown(key, s[key]) for s in summaries if s.get(key) is not None]
+        out[key] = (max(vals) if higher else min(vals)) if vals else None
+    return out
+
+
+def is_best(s: Mapping[str, Any], key: str, best: Mapping[str, float | None]) -> bool:
+    return s.get(key) is not None and best.get(key) is not None and _shown(key, s[key]) == best[key]
+
+
+def _interval(s: Mapping[str, Any], key: str) -> tuple[float, float] | None:
+    iv = s.get(f"{key}_ci95") if key.endswith("_rate") else None
+    return None if not iv else (float(iv[0]), float(iv[1]))
+
+
+def our_cells_md(s: Mapping[str, Any], best: Mapping[str, float | None]) -> list[str]:
+    """SR, CR, TR, v̄ of one of our rows, in Markdown: best values bold, rates with their Wilson interval."""
+    cells = []
+    for key, _ in COLUMNS:
+        text = pct(s.get(key)) if key.endswith("_rate") else speed(s.get(key))
+        if is_best(s, key, best):
+            text = f"**{text}**"
+        iv = _interval(s, key)
+        if iv is not None:
+            text += f" [{100 * iv[0]:.1f}, {100 * iv[1]:.1f}]"
+        cells.append(text)
+    return cells
+
+
 def _ours(s: Mapping[str, Any]) -> str:
     return f"ours ({s.get('benchmark')}, {s.get('episodes')} ep.)"
 
@@ -57,6 +106,7 @@ def _row(cells: Sequence[str]) -> str:
 def render(summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapping[str, str], title: str = "") -> str:
     """The Markdown report: Table I with paper and our rows, then our per-density table, then sources."""
     to_paper = {str(k): str(v) for k, v in paper_rows.items()}
+    best = best_values([s for _, s in summaries])
     header = ["Group", "Method", "Source", "SR ↑", "CR ↓", "TR ↓", "v̄ (m/s) ↑"]
     lines = [
         f"# {title or 'Table I: simulation results'}",
@@ -65,7 +115,9 @@ def render(summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapp
         "benchmark, 90 episodes); rows labelled *ours* are runs of `dugmr stage=evaluate` in this project's 2-D",
         "simulator on the benchmark named in the Source column (docs/benchmark.md). The benchmarks differ: compare",
         "orderings and trends, not absolute numbers. SR / CR / TR are over all episodes; v̄ is the mean executed",
-        "linear velocity over successful episodes. Regenerate with `dugmr stage=report`.",
+        "linear velocity over successful episodes. Among our rows the best value per column is **bold**; our rates",
+        "show their 95 % Wilson score interval in brackets when available (docs/metrics.md).",
+        "Regenerate with `dugmr stage=report`.",
         "",
         _row(header),
         _row(["---"] * 3 + ["---:"] * 4),
@@ -81,34 +133,10 @@ def render(summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapp
         for i, (_, s) in enumerate(summaries):
             if to_paper.get(str(s.get("method"))) == pr.method:
                 used.add(i)
-                lines.append(
-                    _row(
-                        [
-                            "",
-                            f"{s.get('method')}",
-                            _ours(s),
-                            pct(s.get("success_rate")),
-                            pct(s.get("collision_rate")),
-                            pct(s.get("timeout_rate")),
-                            speed(s.get("mean_success_speed")),
-                        ]
-                    )
-                )
+                lines.append(_row(["", f"{s.get('method')}", _ours(s), *our_cells_md(s, best)]))
     rest = [(i, s) for i, (_, s) in enumerate(summaries) if i not in used]
     for j, (_, s) in enumerate(rest):
-        lines.append(
-            _row(
-                [
-                    "Ours only" if j == 0 else "",
-                    str(s.get("method")),
-                    _ours(s),
-                    pct(s.get("success_rate")),
-                    pct(s.get("collision_rate")),
-                    pct(s.get("timeout_rate")),
-                    speed(s.get("mean_success_speed")),
-                ]
-            )
-        )
+        lines.append(_row(["Ours only" if j == 0 else "", str(s.get("method")), _ours(s), *our_cells_md(s, best)]))
     if summaries:
         lines += [
             "",
@@ -141,6 +169,85 @@ def render(summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapp
     return "\n".join(lines) + "\n"
 
 
+_TEX_ESCAPES = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+}
+
+
+def tex_escape(text: str) -> str:
+    return "".join(_TEX_ESCAPES.get(c, c) for c in str(text))
+
+
+def _tex_cell(s: Mapping[str, Any], key: str, best: Mapping[str, float | None]) -> str:
+    x = s.get(key)
+    if x is None:
+        return "--"
+    text = f"{100 * float(x):.1f}" if key.endswith("_rate") else f"{float(x):.3f}"
+    if is_best(s, key, best):
+        text = rf"\textbf{{{text}}}"
+    iv = _interval(s, key)
+    if iv is not None:
+        text += rf" {{\scriptsize[{100 * iv[0]:.1f}, {100 * iv[1]:.1f}]}}"
+    return text
+
+
+def render_tex(
+    summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapping[str, str], caption: str = ""
+) -> str:
+    """Table I's layout as LaTeX (booktabs): paper rows, each followed by our runs of it, then ours only."""
+    to_paper = {str(k): str(v) for k, v in paper_rows.items()}
+    best = best_values([s for _, s in summaries])
+
+    def ours(s: Mapping[str, Any]) -> str:
+        cells = [_tex_cell(s, key, best) for key, _ in COLUMNS]
+        method = rf"\quad {tex_escape(str(s.get('method')))} (ours, {s.get('episodes')} ep.)"
+        return " & ".join(["", method, *cells]) + r" \\"
+
+    lines = [
+        r"% generated by `dugmr stage=report` (src/dugmr/stages/report.py); needs \usepackage{booktabs}",
+        r"\begin{table}[t]",
+        r"\centering",
+        rf"\caption{{{tex_escape(caption or 'Simulation results: paper rows (Isaac Sim, 90 episodes) and ours.')}}}",
+        r"\label{tab:results}",
+        r"\begin{tabular}{llrrrr}",
+        r"\toprule",
+        r"Group & Method & SR (\%) $\uparrow$ & CR (\%) $\downarrow$ & TR (\%) $\downarrow$ & "
+        r"$\bar{v}$ (m/s) $\uparrow$ \\",
+        r"\midrule",
+    ]
+    used: set[int] = set()
+    last_group = None
+    for pr in PAPER_TABLE_I:
+        if last_group is not None and pr.group != last_group:
+            lines.append(r"\midrule")
+        group = tex_escape(pr.group) if pr.group != last_group else ""
+        last_group = pr.group
+        lines.append(
+            rf"{group} & {tex_escape(pr.method)} & {pr.sr:.1f} & {pr.cr:.1f} & {pr.tr:.1f} & {pr.speed:.3f} \\"
+        )
+        for i, (_, s) in enumerate(summaries):
+            if to_paper.get(str(s.get("method"))) == pr.method:
+                used.add(i)
+                lines.append(ours(s))
+    rest = [s for i, (_, s) in enumerate(summaries) if i not in used]
+    if rest:
+        lines.append(r"\midrule")
+        for j, s in enumerate(rest):
+            row = ours(s)
+            lines.append(("Ours only" + row) if j == 0 else row)
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
 def _rel(p: Path) -> str:
     try:
         return str(p.relative_to(Path.cwd()))
@@ -159,5 +266,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     out = Path(str(st.output))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
-    print(f"report: {len(summaries)} run(s) -> {out}", flush=True)
-    return {"output": str(out), "runs": [str(p) for p, _ in summaries]}
+    result: dict[str, Any] = {"output": str(out), "runs": [str(p) for p, _ in summaries]}
+    if st.get("output_tex"):
+        tex = Path(str(st.output_tex))
+        tex.parent.mkdir(parents=True, exist_ok=True)
+        tex.write_text(render_tex(summaries, paper_rows))  # type: ignore[arg-type]
+        result["output_tex"] = str(tex)
+    print(
+        f"report: {len(summaries)} run(s) -> {out}" + (f", {result['output_tex']}" if "output_tex" in result else ""),
+        flush=True,
+    )
+    return result

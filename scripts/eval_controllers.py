@@ -36,6 +36,7 @@ def load_node(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
 def evaluate(name: str, envs: int, seed: int, max_steps: int, overrides: dict[str, Any]) -> dict[str, Any]:
     from dugmr import make_env
     from dugmr.control import make_controller
+    from dugmr.stages.common import first_episode_outcomes
 
     env = make_env(envs, seed=seed, tracks=True)
     ctrl = make_controller(load_node(name, overrides), env)
@@ -43,29 +44,9 @@ def evaluate(name: str, envs: int, seed: int, max_steps: int, overrides: dict[st
     td = env.reset()
     ctrl.reset()
     b = envs
-    outcome = torch.zeros(b, dtype=torch.long)  # 0 running, 1 success, 2 collision, 3 timeout
-    speed_sum = torch.zeros(b)
-    steps = torch.zeros(b)
     t0 = time.perf_counter()
-    n = 0
-    for _ in range(max_steps):
-        td = env.step(ctrl(td))
-        n += 1
-        nxt = td["next"]
-        running = outcome == 0
-        speed_sum += torch.where(running, nxt["odom"][:, 3], torch.zeros(b))
-        steps += running.float()
-        s, c, t = (nxt[k].reshape(b) for k in ("success", "collision", "timeout"))
-        d = nxt["done"].reshape(b)
-        new = running & d
-        outcome = torch.where(new & s, 1, torch.where(new & c, 2, torch.where(new & (t | ~(s | c)), 3, outcome)))
-        if bool(d.any()):
-            ctrl.reset(d)
-        if bool((outcome > 0).all()):
-            break
-        td = env.step_mdp(td)
+    outcome, speed_sum, steps, n = first_episode_outcomes(env, td, ctrl, max_steps, on_done=ctrl.reset)
     wall = time.perf_counter() - t0
-    outcome = torch.where(outcome == 0, 3, outcome)
     succ = outcome == 1
     speeds = speed_sum[succ] / steps[succ].clamp(min=1)
     return {

@@ -22,12 +22,19 @@ import math
 
 import torch
 import torch.nn.functional as F
+from tensordict import TensorDictBase
 
 from dugmr.sim.config import RobotConfig
 
 LETHAL = 254.0
 INSCRIBED = 253.0
 FAR = 1.0e3  # m, the distance recorded where no return exists (finite so that interpolation stays finite)
+
+
+def inputs(td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The interface keys every classical controller reads: scan, prev_command, local_goal, final_goal."""
+    f32 = torch.float32
+    return td.get("scan"), td.get("prev_command").to(f32), td.get("local_goal").to(f32), td.get("final_goal").to(f32)
 
 
 def scan_points(scan: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

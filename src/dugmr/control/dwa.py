@@ -115,10 +115,7 @@ class DWAController(Controller):
     def plan(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
         """Score the window of every environment: samples [B, S, 2], cost [B, S] (inf = inadmissible), command."""
         c, r = self.cfg, self.robot
-        scan = td.get("scan")
-        prev = td.get("prev_command").to(torch.float32)
-        goal = td.get("local_goal").to(torch.float32)
-        final = td.get("final_goal").to(torch.float32)
+        scan, prev, goal, final = common.inputs(td)
         b = scan.shape[0]
         lo, hi = common.accel_window(prev, r, c.dt)
         sv = torch.linspace(0.0, 1.0, c.vx_samples) if c.vx_samples > 1 else torch.zeros(1)

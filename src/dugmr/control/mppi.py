@@ -221,10 +221,7 @@ class MPPIController(Controller):
     def plan(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
         """One MPPI step for every environment: ``command`` [B, 2], ``ok`` [B] (a collision-free sample existed)."""
         c, r = self.cfg, self.robot
-        scan = td.get("scan")
-        prev = td.get("prev_command").to(torch.float32)
-        goal = td.get("local_goal").to(torch.float32)
-        final = td.get("final_goal").to(torch.float32)
+        scan, prev, goal, final = common.inputs(td)
         b = scan.shape[0]
         if self.sequence is None or self.sequence.shape[0] != b:
             self.sequence = torch.zeros(b, c.time_steps, 2)

@@ -371,10 +371,7 @@ class ORCAController(Controller):
     def plan(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
         """Holonomic ORCA velocity ``v_h`` [B, 2] and the unicycle ``command`` [B, 2] for every environment."""
         c, r = self.cfg, self.robot
-        scan = td.get("scan")
-        prev = td.get("prev_command").to(torch.float32)
-        goal = td.get("local_goal").to(torch.float32)
-        final = td.get("final_goal").to(torch.float32)
+        scan, prev, goal, final = common.inputs(td)
         b = scan.shape[0]
         nb = self.neighbours(td)
         v0 = prev[:, 0].clamp(0.0, r.v_max)

@@ -267,6 +267,43 @@ class Progress:
 
 
 @torch.no_grad()
+def first_episode_outcomes(
+    env: EnvBase,
+    td: TensorDictBase,
+    policy: Callable[[TensorDictBase], TensorDictBase],
+    max_steps: int,
+    on_done: Callable[[torch.Tensor], None] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    """Step from the reset ``td`` until every environment's first episode has ended or ``max_steps`` passed.
+
+    Returns the outcome per environment (1 success, 2 collision, 3 timeout; an episode still running at the
+    cap counts as a timeout), the sum of executed v and the steps of each first episode, and the batched steps
+    taken. ``on_done(mask)`` is called for the environments whose episode ended at a step (a controller reset).
+    """
+    b = int(env.batch_size[0])
+    outcome = torch.zeros(b, dtype=torch.long)  # 0 running
+    speed_sum = torch.zeros(b)
+    steps = torch.zeros(b)
+    n = 0
+    for _ in range(max_steps):
+        td = env.step(policy(td))
+        n += 1
+        nxt = td["next"]
+        running = outcome == 0
+        speed_sum += torch.where(running, nxt["odom"][:, 3], torch.zeros(b))
+        steps += running.float()
+        s, c, t = (nxt[k].reshape(b) for k in ("success", "collision", "timeout"))
+        d = nxt["done"].reshape(b)
+        new = running & d
+        outcome = torch.where(new & s, 1, torch.where(new & c, 2, torch.where(new & (t | ~(s | c)), 3, outcome)))
+        if on_done is not None and bool(d.any()):
+            on_done(d)
+        if bool((outcome > 0).all()):
+            break
+        td = env.step_mdp(td)
+    return torch.where(outcome == 0, 3, outcome), speed_sum, steps, n
+
+
 def evaluate(
     policy: Callable[[TensorDictBase], TensorDictBase], env: EnvBase, seed: int, max_steps: int
 ) -> dict[str, float]:
@@ -280,24 +317,8 @@ def evaluate(
     env.set_seed(int(seed))
     td = env.reset()
     b = int(env.batch_size[0])
-    outcome = torch.zeros(b, dtype=torch.long)  # 0 running, 1 success, 2 collision, 3 timeout
-    speed_sum = torch.zeros(b)
-    steps = torch.zeros(b)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(int(max_steps)):
-            td = env.step(policy(td))
-            nxt = td["next"]
-            running = outcome == 0
-            speed_sum += torch.where(running, nxt["odom"][:, 3], torch.zeros(b))
-            steps += running.float()
-            s, c, t = (nxt[k].reshape(b) for k in ("success", "collision", "timeout"))
-            d = nxt["done"].reshape(b)
-            new = running & d
-            outcome = torch.where(new & s, 1, torch.where(new & c, 2, torch.where(new & (t | ~(s | c)), 3, outcome)))
-            if bool((outcome > 0).all()):
-                break
-            td = env.step_mdp(td)
-    outcome = torch.where(outcome == 0, 3, outcome)  # still running at the cap counts as a timeout
+        outcome, speed_sum, steps, _ = first_episode_outcomes(env, td, policy, int(max_steps))
     succ = outcome == 1
     speeds = speed_sum[succ] / steps[succ].clamp(min=1)
     return {

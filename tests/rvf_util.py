@@ -52,3 +52,43 @@ def make_nominal_checkpoint(run_dir: Path, speed_bias: float = 2.0) -> Path:
     path = run_dir / "nominal.pt"
     atomic_save(checkpoint_state(actor, critic, cfg, config_hash(cfg), frames=0, updates=0), path)
     return path
+
+
+def make_rvf_artifacts(run_dir: Path, logit_bias: float = 0.0, eps_on: float = 0.6, eps_return: float = 0.3) -> None:
+    """``run_dir/rvf.pt`` (a fresh RVF whose head bias is ``logit_bias``) and ``run_dir/thresholds.json``, both
+    made for the config of :func:`make_nominal_checkpoint` (which must have run first)."""
+    import json
+
+    from dugmr.models import make_rvf
+    from dugmr.stages.rvf_train import rvf_checkpoint
+
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    env = build_env(cfg, 1, 0)
+    torch.manual_seed(1)
+    rvf = make_rvf(env.observation_spec, cfg.model)
+    head = rvf.module.head
+    with torch.no_grad():
+        head.weight.zero_()
+        head.bias.fill_(float(logit_bias))
+    obs = env.observation_spec["observation"]
+    shapes = {k: list(obs[k].shape[1:]) for k in obs.keys()}
+    env.close()
+    chash = config_hash(cfg)
+    manifest = {"observation": str(cfg.observation.name), "sections": {"env": None}, "settings": {"horizon": 40}}
+    atomic_save(
+        rvf_checkpoint(
+            rvf, manifest, OmegaConf.to_container(cfg.model, resolve=True), chash, observation_shapes=shapes
+        ),
+        run_dir / "rvf.pt",
+    )
+    (run_dir / "thresholds.json").write_text(
+        json.dumps(
+            {
+                "eps_on": eps_on,
+                "eps_return": eps_return,
+                "feasible": True,
+                "observation": str(cfg.observation.name),
+                "config_hash": chash,
+            }
+        )
+    )

@@ -7,9 +7,13 @@ The nominal reward is their sum (Eq. nominal-total-reward); the env writes each 
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from dataclasses import dataclass
+
 import torch
 
-from dugmr.sim.config import RewardConfig
+from dugmr.sim.config import ConfigError, RewardConfig, check_range
 
 NOMINAL_TERMS = ("progress", "goal", "collision", "timeout", "near", "close", "reg")
 
@@ -59,4 +63,78 @@ def regularization(command: torch.Tensor, previous: torch.Tensor, dt: float, cfg
         + cfg.reg_slow * (v <= cfg.reg_slow_speed).float()
         + cfg.reg_dv * dv / (cfg.reg_dv_scale * dt)
         + cfg.reg_dw * dw / (cfg.reg_dw_scale * dt)
+    )
+
+
+# --- recovery reward (paper, Eq. recovery-total-reward) --------------------------------------------------
+
+RECOVERY_TERMS = ("risk", "goal", "collision", "timeout", "handoff", "clearance", "forward", "reg")
+
+
+@dataclass
+class RecoveryRewardConfig:
+    """Recovery reward constants (paper Eqs. recovery-risk-reward ... recovery-regularization)."""
+
+    alpha: float = 1.0  # risk-reduction weight
+    goal: float = 8.0  # final success
+    collision: float = -12.0  # final collision
+    timeout: float = -4.0  # final timeout
+    handoff: float = -4.0  # the nominal continuation after a handoff ends in collision or timeout
+    clearance: float = -0.25
+    clearance_range: float = 0.35  # m
+    forward: float = -0.20
+    forward_range: float = 0.35  # m
+    reg_const: float = -0.01
+    reg_action: float = -0.005
+    reg_change: float = -0.01
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v):
+                raise ConfigError(f"stage.reward.{f.name}={v!r} must be finite")
+        for name in ("clearance_range", "forward_range"):
+            check_range(f"stage.reward.{name}", getattr(self, name), 0.0, 10.0, lo_open=True)
+        check_range("stage.reward.alpha", self.alpha, 0.0, 1e3)
+
+
+def recovery_risk(score_before: torch.Tensor, score_after: torch.Tensor, cfg: RecoveryRewardConfig) -> torch.Tensor:
+    """Eq. recovery-risk-reward: ``alpha (r_t - r_{t+1})``, RVF scores before and after the step."""
+    return cfg.alpha * (score_before - score_after)
+
+
+def recovery_terminal(
+    success: torch.Tensor, collided: torch.Tensor, timed_out: torch.Tensor, cfg: RecoveryRewardConfig
+) -> dict[str, torch.Tensor]:
+    """Eq. recovery-terminal-rewards: ``+8`` final success, ``-12`` final collision, ``-4`` final timeout."""
+    return {
+        "goal": cfg.goal * success.float(),
+        "collision": cfg.collision * collided.float(),
+        "timeout": cfg.timeout * timed_out.float(),
+    }
+
+
+def recovery_handoff(failed: torch.Tensor, cfg: RecoveryRewardConfig) -> torch.Tensor:
+    """Eq. recovery-handoff-reward: ``-4`` when the nominal execution after a handoff ends in collision or timeout."""
+    return cfg.handoff * failed.float()
+
+
+def recovery_clearance(clearance_after: torch.Tensor, cfg: RecoveryRewardConfig) -> torch.Tensor:
+    """Eq. recovery-clearance-reward: ``-0.25 (max(0, 0.35 - k_{t+1}) / 0.35)^2``."""
+    short = (cfg.clearance_range - clearance_after).clamp(min=0.0) / cfg.clearance_range
+    return cfg.clearance * short.square()
+
+
+def recovery_forward(clearance_after: torch.Tensor, v: torch.Tensor, cfg: RecoveryRewardConfig) -> torch.Tensor:
+    """Eq. recovery-forward-reward: ``-0.20 [k_{t+1} < 0.35 and v_t > 0] v_t``."""
+    close = (clearance_after < cfg.forward_range) & (v > 0)
+    return cfg.forward * close.float() * v
+
+
+def recovery_regularization(action: torch.Tensor, previous: torch.Tensor, cfg: RecoveryRewardConfig) -> torch.Tensor:
+    """Eq. recovery-regularization on normalized actions: ``-0.01 - 0.005 |a_t|^2 - 0.01 |a_t - a_{t-1}|^2``."""
+    return (
+        cfg.reg_const
+        + cfg.reg_action * action.square().sum(-1)
+        + cfg.reg_change * (action - previous).square().sum(-1)
     )

@@ -12,9 +12,11 @@ Steps (docs/benchmark.md):
 3. Tasks run batched, one episode per env slot; a slot whose episode ended idles (zero command) until the
    batch is done, and the controller is ``reset`` for it. The controller gets only its ``in_keys`` (never
    ``truth/*`` or ``clearance``, which the metrics read).
-4. Writes ``run_dir/episodes.jsonl`` (one record per episode), ``run_dir/summary.json`` (SR, CR, TR with
-   95 % Wilson intervals, mean successful speed, the crowd-navigation metrics of docs/metrics.md, overall and
-   per density, and the resolved config) and ``run_dir/config.yaml``.
+4. Writes ``run_dir/episodes.jsonl`` (one record per episode), ``run_dir/trajectories.npz`` (robot and
+   pedestrian paths and the world geometry per episode, for the report's figures; see
+   dugmr/benchmark/trajectories.py), ``run_dir/summary.json`` (SR, CR, TR with 95 % Wilson intervals, mean
+   successful speed, the crowd-navigation metrics of docs/metrics.md, overall and per density, and the
+   resolved config) and ``run_dir/config.yaml``.
 
 Determinism: a batch's env is seeded with a hash of the benchmark seed and the seeds of the batch's tasks
 (the env has one noise generator per batch, so a task's LiDAR noise depends on its batch: with the default
@@ -34,7 +36,9 @@ from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
+from dugmr.benchmark import trajectories as traj_io
 from dugmr.benchmark.metrics import NEAR_PED_DISTANCE, EpisodeMetrics, summarize
+from dugmr.benchmark.trajectories import TrajectoryRecorder
 from dugmr.envs import make_env
 from dugmr.sim.robot import command_to_action
 from dugmr.sim.worlds import WorldSpec
@@ -149,6 +153,13 @@ def policy_checkpoint(node: DictConfig) -> Path:
 
 def build_controller(cls: type, node: DictConfig, env: Any, observation: str) -> Any:
     """The controller for ``env``: a policy from its checkpoint, else through the controller factory."""
+    if hasattr(cls, "from_artifacts"):  # DUGM-R: nominal, RVF, recovery and thresholds from their files
+        for field in ("rvf", "recovery", "thresholds"):
+            if not node.get(field):
+                raise ValueError(f"controller={node.get('name')} needs controller.{field}=<path>")
+        return cls.from_artifacts(  # type: ignore[attr-defined]
+            policy_checkpoint(node), node.rvf, node.recovery, node.thresholds, env=env, observation=observation
+        )
     if _is_policy(cls):
         from dugmr.stages.nominal_ppo import load_policy
 
@@ -198,8 +209,11 @@ def run_batch(
     progress_every: int = 0,
     label: str = "",
     near_ped_distance: float = NEAR_PED_DISTANCE,
+    trajectories: list[dict[str, Any]] | None = None,
+    trajectory_stride: int = 5,
 ) -> list[dict[str, Any]]:
-    """Run one episode per env slot (slot i: ``tasks[i]``) and return their records."""
+    """Run one episode per env slot (slot i: ``tasks[i]``) and return their records (and, when
+    ``trajectories`` is a list, append the batch's recorded trajectories to it)."""
     k = len(tasks)
     base = getattr(env, "base_env", env)
     env.set_seed(int(seed))
@@ -209,6 +223,7 @@ def run_batch(
     td = env.reset(reset_td)
     controller.reset(None)
     metrics = EpisodeMetrics(td, base.cfg.dt, near_ped_distance)
+    recorder = TrajectoryRecorder(base, trajectory_stride) if trajectories is not None else None
     idle = command_to_action(torch.zeros(k, 2), base.cfg.robot).clamp(-1.0, 1.0).to(torch.float32)
     keys = list(controller.in_keys)
     t0 = time.perf_counter()
@@ -220,6 +235,8 @@ def run_batch(
             td.set("action", action)
             td = env.step(td)
             nxt = td.get("next")
+            if recorder is not None:
+                recorder.update(nxt, metrics.running)
             ended = metrics.update(nxt, _recovery_state(controller, out))
             if bool(ended.any()):
                 controller.reset(ended)
@@ -233,6 +250,8 @@ def run_batch(
                 break
             td = env.step_mdp(td)
     metrics.finish()
+    if recorder is not None and trajectories is not None:
+        trajectories.append(recorder.arrays())
     return metrics.records(tasks)
 
 
@@ -266,6 +285,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     print(f"evaluate: {method} on {bm.name}: {len(tasks)} episodes in {len(chunks)} batch(es) -> {run_dir}", flush=True)
 
     records: list[dict[str, Any]] = []
+    save_traj = bool(st.get("save_trajectories", True))
+    stride = int(st.get("trajectory_stride", 5))
+    parts: list[dict[str, Any]] | None = [] if save_traj else None
     t0 = time.perf_counter()
     env_steps = 0
     for j, chunk in enumerate(chunks):
@@ -291,6 +313,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             progress_every=int(st.get("progress_every", 0)) if st.get("progress", True) else 0,
             label=f" [{j + 1}/{len(chunks)}]" if len(chunks) > 1 else "",
             near_ped_distance=float(st.get("near_ped_distance", NEAR_PED_DISTANCE)),
+            trajectories=parts,
+            trajectory_stride=stride,
         )
         env_steps += max(r["steps"] for r in recs) * len(chunk)
         records += recs
@@ -300,6 +324,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     with open(run_dir / str(st.episodes_file), "w") as f:
         for r in records:
             f.write(json.dumps(r) + "\n")
+    if parts:
+        traj_io.save(run_dir / "trajectories.npz", parts, records, stride, float(env_cfg.get("dt", 0.1)))
     summary = {
         "method": method,
         "controller": str(node.get("name")),

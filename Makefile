@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 TORCH := torch==2.13.0
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test test-slow lint typecheck bench clean
+.PHONY: setup demo demo-sim test test-slow lint typecheck bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -17,8 +17,14 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The main job: the whole DUGM-R chain (nominal PPO -> RVF data -> RVF -> thresholds -> recovery PPO ->
+# evaluation) on experiment=quick, about 15 minutes on 2 cores, in runs/pipeline/<date>/.
 demo: $(STAMP)
-	WANDB_MODE=offline $(BIN)/dugmr
+	WANDB_MODE=offline $(BIN)/dugmr pipeline=dugm_r experiment=quick
+
+# The simulator demo: one rendered episode (GIF) and the env speed table.
+demo-sim: $(STAMP)
+	WANDB_MODE=offline $(BIN)/dugmr stage=demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

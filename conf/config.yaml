@@ -8,10 +8,14 @@ defaults:
   - controller: null
   - benchmark: null
   - stage: demo
+  # a chain of stages in one run directory (conf/pipeline/): pipeline=dugm_r sets stage=pipeline
+  - pipeline: null
   - logger: csv
   - _self_
   # Presets that override only deltas (conf/experiment/, `# @package _global_`): experiment=quick
   - experiment: null
+  # the preset's deltas for the chosen stage, when it has some: conf/experiment_stage/<experiment>_<stage>.yaml
+  - optional experiment_stage@_global_: ${experiment}_${stage}
 
 seed: 0
 device: cpu

@@ -71,7 +71,10 @@ def test_every_config_group_composes_and_instantiates(tmp_path):
     for exp in sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")):
         for model in sorted(p.stem for p in (CONF / "model").glob("*.yaml")):
             with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-                cfg = compose(config_name="config", overrides=[f"experiment={exp}", f"model={model}", "run_dir=x"])
+                cfg = compose(
+                    config_name="config",
+                    overrides=["stage=nominal", f"experiment={exp}", f"model={model}", "run_dir=x"],
+                )
             assert cfg.stage.name == "nominal" and cfg.stage.total_frames > 0
             assert cfg.stage.frames_per_batch % cfg.stage.num_envs == 0, exp
             for ospec, aspec in env_specs.values():

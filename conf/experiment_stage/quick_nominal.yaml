@@ -1,9 +1,6 @@
 # @package _global_
 # About 5 minutes on 2 cores: checks the pipeline end to end, not a trained policy.
 # dugmr stage=nominal experiment=quick
-defaults:
-  - override /stage: nominal
-
 stage:
   num_envs: 32
   frames_per_batch: 2048

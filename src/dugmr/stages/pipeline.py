@@ -1,0 +1,146 @@
+"""A chain of stages in one run directory: ``dugmr pipeline=dugm_r observation=dugm [experiment=quick]``.
+
+The pipeline config (``conf/pipeline/dugm_r.yaml``) holds each stage's node under ``pipeline.stages.<name>``
+(the same ``conf/stage/<name>.yaml`` files, so every field is overridable, e.g.
+``pipeline.stages.recovery.total_frames=200000``) and the order. Each stage runs with ``stage`` set to its
+node and the shared ``run_dir``, so the artifacts meet where the next stage looks for them::
+
+    nominal      -> run_dir/nominal.pt, config.yaml           (the env/observation/model the others adopt)
+    rvf_collect  -> run_dir/dataset/
+    rvf_train    -> run_dir/rvf.pt
+    calibrate    -> run_dir/thresholds.json
+    recovery     -> run_dir/recovery.pt
+    evaluate     -> run_dir/eval/<benchmark>_<controller>/{episodes.jsonl, summary.json}, run_dir/pipeline.json
+
+Running the same command again with the same ``run_dir`` continues: a stage whose final artifact exists is
+skipped (``stage.skip_done``), the others resume from their own checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from hydra.utils import get_method
+from omegaconf import DictConfig, OmegaConf
+
+# A stage is done when this file exists in run_dir (the collector, trainer and calibrator are resumable and
+# cheap to call again: they finish at once when their work is complete).
+FINAL_ARTIFACT = {"nominal": "nominal.pt", "recovery": "recovery.pt"}
+
+
+def _conf_dir() -> Path:
+    from dugmr.cli import CONF_DIR
+
+    return Path(CONF_DIR)
+
+
+def _load_node(group: str, name: str) -> DictConfig:
+    """``conf/<group>/<name>.yaml`` as a node (its own defaults list dropped: evaluate.yaml only sets globals)."""
+    path = _conf_dir() / group / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"pipeline.evaluate: no {group} config {path}")
+    node = OmegaConf.load(path)
+    assert isinstance(node, DictConfig)
+    node.pop("defaults", None)
+    return node
+
+
+def stage_config(cfg: DictConfig, node: DictConfig, run_dir: Path) -> DictConfig:
+    """The root config with ``stage`` = ``node`` and the shared run directory."""
+    sub = cfg.copy()
+    OmegaConf.set_struct(sub, False)
+    sub.run_dir = str(run_dir)
+    sub.stage = node
+    sub.resume = None
+    return sub
+
+
+def evaluation_configs(cfg: DictConfig, run_dir: Path) -> list[tuple[str, DictConfig]]:
+    """One ``stage=evaluate`` config per (benchmark, controller) of ``pipeline.evaluate``, pointing at run_dir."""
+    ev = cfg.pipeline.evaluate
+    out = []
+    for bench in ev.benchmarks:
+        for ctrl in ev.controllers:
+            sub = stage_config(cfg, _load_node("stage", "evaluate"), run_dir / "eval" / f"{bench}_{ctrl}")
+            bm = _load_node("benchmark", str(bench))
+            bm.merge_with(ev.get("benchmark_overrides", {}).get(str(bench), {}) or {})
+            sub.benchmark = bm
+            node = _load_node("controller", str(ctrl))
+            if ctrl == "policy":
+                node.checkpoint = str(run_dir / "nominal.pt")  # method name: "policy (<observation>)"
+            elif ctrl == "dugm_r":
+                node.run = str(run_dir)
+                node.label = f"{cfg.observation.name} + recovery"
+            sub.controller = node
+            out.append((f"{bench}_{ctrl}", sub))
+    return out
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    pl = cfg.get("pipeline")
+    if pl is None or "order" not in pl:
+        raise ValueError("stage=pipeline needs pipeline=<name> (conf/pipeline/, e.g. pipeline=dugm_r)")
+    run_dir = Path(str(cfg.resume or cfg.run_dir))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, run_dir / "pipeline.yaml", resolve=True)
+    skip = bool(cfg.stage.get("skip_done", True))
+    unknown = [s for s in pl.order if s != "evaluate" and s not in pl.stages]
+    if unknown:
+        raise ValueError(f"pipeline.order names {unknown}, which pipeline.stages does not define ({list(pl.stages)})")
+    print(f"pipeline {pl.name}: {' -> '.join(pl.order)} in {run_dir}", flush=True)
+    results: dict[str, Any] = {}
+    for name in pl.order:
+        if name == "evaluate":
+            from dugmr.stages import evaluate
+
+            rows = {}
+            for key, sub in evaluation_configs(cfg, run_dir):
+                summary_file = Path(str(sub.run_dir)) / str(sub.stage.summary_file)
+                if skip and summary_file.is_file():
+                    print(f"pipeline: evaluate {key}: {summary_file} exists, skipped", flush=True)
+                    summary = json.loads(summary_file.read_text())
+                else:
+                    summary = evaluate.run(sub)
+                rows[key] = {
+                    k: summary.get(k)
+                    for k in (
+                        "method",
+                        "episodes",
+                        "success_rate",
+                        "collision_rate",
+                        "timeout_rate",
+                        "mean_success_speed",
+                        "mean_recovery_activations",
+                        "recovery_step_share",
+                    )
+                }
+            results["evaluate"] = rows
+            continue
+        artifact = FINAL_ARTIFACT.get(name)
+        if skip and artifact and (run_dir / artifact).is_file():
+            print(f"pipeline: {name}: {run_dir / artifact} exists, skipped", flush=True)
+            continue
+        node = pl.stages[name]
+        sub = stage_config(cfg, node, run_dir)
+        if name == "nominal" and (run_dir / "checkpoints" / "latest.pt").is_file():
+            sub.resume = str(run_dir)  # an interrupted nominal run continues from its checkpoint
+        print(f"pipeline: {name} ({node._target_})", flush=True)
+        out = get_method(str(node._target_))(sub)
+        results[name] = {k: v for k, v in (out or {}).items() if isinstance(v, (int, float, str, bool)) or v is None}
+    (run_dir / "pipeline.json").write_text(json.dumps(results, indent=2) + "\n")
+    if "evaluate" in results:
+        print(f"pipeline {pl.name}: results ({run_dir / 'pipeline.json'})", flush=True)
+        for key, r in results["evaluate"].items():
+
+            def pct(x: Any) -> str:
+                return "n/a" if x is None else f"{100 * x:5.1f}%"
+
+            speed = r["mean_success_speed"]
+            print(
+                f"  {key:<28} SR {pct(r['success_rate'])}  CR {pct(r['collision_rate'])}  TR {pct(r['timeout_rate'])}"
+                f"  v {'n/a' if speed is None else f'{speed:.3f}'}  recovery {pct(r.get('recovery_step_share'))}",
+                flush=True,
+            )
+    return results

@@ -93,6 +93,33 @@ def test_the_choice_equals_a_brute_force_search(constraints):
     assert got["recall"] >= constraints[0] and got["fpr"] <= constraints[1] and got["warning_s"] >= constraints[2]
 
 
+def test_event_level_recall_constrains_the_share_of_warned_collisions():
+    score, label, weight, episode, ttc = synthetic(2)
+    table = candidate_table(score, label, weight, episode, ttc, DT)
+    pick = choose(table, 0.9, 0.25, 0.5, recall_level="event")
+    assert pick["feasible"]
+    events = np.unique(episode[label])
+    best = None
+    for eps in np.unique(score):  # brute force: lowest FPR with >= 90 % of collision episodes warned in time
+        alarm = score >= eps
+        warned = np.mean([(alarm & label & (episode == e)).any() for e in events])
+        fpr = weight[~label & alarm].sum() / weight[~label].sum()
+        w = np.mean(
+            [
+                ttc[alarm & label & (episode == e)].max() * DT if (alarm & label & (episode == e)).any() else 0.0
+                for e in events
+            ]
+        )
+        if warned >= 0.9 and fpr <= 0.25 and w >= 0.5 and (best is None or fpr < best[1]):
+            best = (eps, fpr, warned)
+    got = calibrate.row(table, pick["index"])
+    assert best is not None and got["fpr"] == pytest.approx(best[1]) and got["event_recall"] >= 0.9
+    step = calibrate.row(table, choose(table, 0.9, 0.25, 0.5)["index"])
+    assert got["fpr"] <= step["fpr"] and got["eps"] >= step["eps"]  # a looser constraint: a higher threshold
+    with pytest.raises(ValueError, match="recall_level"):
+        choose(table, 0.9, 0.25, 0.5, recall_level="episode")
+
+
 def test_infeasible_constraints_are_reported_with_the_closest_candidates():
     score, label, weight, episode, ttc = synthetic(1)
     table = candidate_table(score, label, weight, episode, ttc, DT)
@@ -132,6 +159,7 @@ def test_the_stage_picks_the_lowest_fpr_threshold(trained):
         compose_cfg(
             trained,
             "stage=calibrate",
+            "stage.recall_level=step",
             "stage.min_recall=0",
             "stage.max_fpr=1",
             "stage.min_warning_s=0",

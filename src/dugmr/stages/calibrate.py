@@ -52,13 +52,26 @@ def candidate_table(
     return {"eps": eps, "recall": recall, "fpr": fpr, "warning_s": w, "event_recall": event}
 
 
-def choose(table: dict[str, np.ndarray], min_recall: float, max_fpr: float, min_warning_s: float) -> dict[str, Any]:
+def choose(
+    table: dict[str, np.ndarray],
+    min_recall: float,
+    max_fpr: float,
+    min_warning_s: float,
+    recall_level: str = "step",
+) -> dict[str, Any]:
     """The feasible candidate with the lowest FPR (ties: higher recall, then longer W), or the closest ones.
+
+    ``recall_level``: ``step`` constrains the weighted step recall, ``event`` the share of collision episodes
+    with an alarm inside the horizon window (``event_recall``); the FPR is the step-level false-alarm rate in
+    both.
 
     Closeness of an infeasible candidate: the sum of its relative constraint violations
     ``max(0, min_recall - recall) / min_recall + max(0, fpr - max_fpr) / max_fpr + max(0, W_min - W) / W_min``.
     """
-    r, f, w = table["recall"], table["fpr"], np.nan_to_num(table["warning_s"], nan=0.0)
+    if recall_level not in ("step", "event"):
+        raise ValueError(f"stage.recall_level={recall_level!r}; expected 'step' or 'event'")
+    r = table["recall"] if recall_level == "step" else table["event_recall"]
+    f, w = table["fpr"], np.nan_to_num(table["warning_s"], nan=0.0)
     ok = (r >= min_recall) & (f <= max_fpr) & (w >= min_warning_s)
     violation = (
         np.maximum(0, min_recall - r) / max(min_recall, 1e-12)
@@ -110,13 +123,14 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     # Candidates and the choice
     table = candidate_table(score, label, weight, episode, ttc, dt, missed=str(st.missed_events))
     cons = {"min_recall": float(st.min_recall), "max_fpr": float(st.max_fpr), "min_warning_s": float(st.min_warning_s)}
-    pick = choose(table, **cons)
+    level = str(st.get("recall_level", "step"))
+    pick = choose(table, **cons, recall_level=level)
     ratio = float(st.return_ratio)
     out: dict[str, Any] = {
         "feasible": pick["feasible"],
         "constraints": cons,
         "return_ratio": ratio,
-        "recall_level": "step",
+        "recall_level": level,
         "missed_events": str(st.missed_events),
         "rvf": str(rvf_path),
         "observation": data.manifest["observation"],
@@ -146,11 +160,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         out["closest"] = closest
         banner = "!" * 100
         lines = "\n".join(
-            f"  eps {r['eps']:.6g}: recall {r['recall']:.3f} FPR {r['fpr']:.4f} W {r['warning_s']:.2f} s"
+            f"  eps {r['eps']:.6g}: recall {r['recall']:.3f} (event {r['event_recall']:.3f}) FPR {r['fpr']:.4f} "
+            f"W {r['warning_s']:.2f} s"
             for r in closest
         )
         print(
-            f"{banner}\ncalibrate: NO candidate threshold meets recall >= {cons['min_recall']}, FPR <= "
+            f"{banner}\ncalibrate: NO candidate threshold meets {level} recall >= {cons['min_recall']}, FPR <= "
             f"{cons['max_fpr']}, W >= {cons['min_warning_s']} s on {n_events} validation collision episodes.\n"
             f"The closest candidates:\n{lines}\n"
             + (

@@ -330,11 +330,14 @@ def test_report_renders_table_from_two_summaries(tmp_path):
                 f"stage.runs=[{tmp_path}/runs/*]",
                 f"stage.output={out}",
                 f"stage.output_tex={tex}",
+                f"stage.figures={tmp_path / 'figs'}",
                 "run_dir=x",
             ],
         )
     result = report.run(cfg)
     assert len(result["runs"]) == 2  # the procedural one is filtered out (stage.benchmark=clinical)
+    # outcome bars from the per-density rows; no trajectories.npz in these runs: no trajectory figure
+    assert result["figures"] == [str(tmp_path / "figs" / "outcomes_clinical.png")]
     assert result["output_tex"] == str(tex) and r"\quad dwa (ours, 90 ep.)" in tex.read_text()
     lines = out.read_text().splitlines()
     rows = [ln for ln in lines if ln.startswith("| ")]
@@ -351,3 +354,47 @@ def test_report_renders_table_from_two_summaries(tmp_path):
 def test_paper_table_rows_sum_to_about_100_percent():
     for r in PAPER_TABLE_I:
         assert r.sr + r.cr + r.tr == pytest.approx(100.0, abs=0.15), r.method
+
+
+def test_evaluation_trajectories_feed_the_report_figure(tmp_path):
+    """stage=evaluate writes trajectories.npz (robot path from the start pose, NaN after the end, the world's
+    segments); stage=report draws them."""
+    import numpy as np
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(
+            config_name="config",
+            overrides=[
+                "stage=evaluate",
+                "controller=stop",
+                "benchmark=clinical",
+                "benchmark.tasks_per_density=1",
+                "benchmark.max_steps=30",
+                "stage.progress=false",
+                f"run_dir={tmp_path / 'ev'}",
+            ],
+        )
+    evaluate.run(cfg)
+    d = np.load(tmp_path / "ev" / "trajectories.npz")
+    recs = [json.loads(x) for x in (tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()]
+    assert d["task"].tolist() == [r["task"] for r in recs] == [0, 30, 60]
+    assert d["robot"].shape[0] == 3 and np.isfinite(d["robot"][:, 0]).all()
+    # the stop controller never moves: its path is its start point, for every recorded step
+    steps = np.isfinite(d["robot"][0, :, 0]).sum()
+    assert steps == recs[0]["steps"] + 1 and np.allclose(d["robot"][0, :steps], d["robot"][0, 0], atol=1e-6)
+    assert (~np.isnan(d["segments"][0, :, 0])).sum() > 20  # the ward's walls
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        rcfg = compose(
+            config_name="config",
+            overrides=[
+                "stage=report",
+                f"stage.runs=[{tmp_path / 'ev'}]",
+                f"stage.output={tmp_path / 't.md'}",
+                "stage.output_tex=null",
+                f"stage.figures={tmp_path / 'figs'}",
+                "stage.trajectory_tasks=[30]",
+                "run_dir=x",
+            ],
+        )
+    result = report.run(rcfg)
+    assert str(tmp_path / "figs" / "trajectories_clinical.png") in result["figures"]

@@ -14,3 +14,5 @@ progress_every: 200
 episodes_file: episodes.jsonl
 summary_file: summary.json
 near_ped_distance: 0.45     # m: 'near a pedestrian' = a pedestrian surface within this of the robot centre (docs/metrics.md)
+save_trajectories: true     # run_dir/trajectories.npz: robot path per step, pedestrians every trajectory_stride steps (report figures)
+trajectory_stride: 5

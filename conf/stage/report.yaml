@@ -19,3 +19,11 @@ paper_rows:
   policy (ddgm_fi): DDGM+FI
   policy (dugm): DUGM
   policy (lidar_history): LiDAR history
+  dugm + recovery: DUGM + recovery
+  ogm + recovery: OGM + recovery
+  lidar_history + recovery: LiDAR history + recovery
+# Figures (null = none): outcome bars per density (outcomes_<benchmark>.png) and, for the tasks below, every
+# run's robot path in its own colour with the pedestrians' paths (trajectories_<benchmark>.png; needs the
+# runs' trajectories.npz, written by stage=evaluate)
+figures: docs/figures
+trajectory_tasks: [3, 45, 75]   # clinical: one low (0-29), medium (30-59) and high (60-89) density task

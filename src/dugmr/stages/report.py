@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from dugmr.benchmark.paper import PAPER_TABLE_I
@@ -255,6 +256,107 @@ def _rel(p: Path) -> str:
         return str(p)
 
 
+# --- figures ------------------------------------------------------------------------------------------
+
+
+def _save(fig: Any, path: Path) -> Path:
+    import os
+
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def plot_outcomes(summaries: Sequence[tuple[Path, Mapping[str, Any]]], path: Path) -> Path | None:
+    """Stacked outcome bars (success / collision / timeout) per method, one panel per crowd density."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [(str(s.get("method")), s.get("per_density") or {}) for _, s in summaries]
+    densities = list(dict.fromkeys(d for _, per in rows for d in per))
+    if not rows or not densities:
+        return None
+    fig, axes = plt.subplots(1, len(densities), figsize=(4.2 * len(densities), 0.45 * len(rows) + 1.6), sharey=True)
+    axes = np.atleast_1d(axes)
+    colors = {"success_rate": "#2ca02c", "collision_rate": "#d62728", "timeout_rate": "#7f7f7f"}
+    for ax, d in zip(axes, densities, strict=True):
+        y = np.arange(len(rows))
+        left = np.zeros(len(rows))
+        for key, color in colors.items():
+            vals = np.array([100 * float((per.get(d) or {}).get(key) or 0.0) for _, per in rows])
+            ax.barh(y, vals, left=left, color=color, label=key.split("_")[0])
+            left += vals
+        n = [int((per.get(d) or {}).get("episodes") or 0) for _, per in rows]
+        ax.set_title(f"{d} ({max(n)} episodes)")
+        ax.set_xlim(0, 100)
+        ax.set_xlabel("% of episodes")
+        ax.set_yticks(y, [m for m, _ in rows])
+        ax.invert_yaxis()
+    axes[0].legend(loc="lower left", fontsize=8, ncol=3, bbox_to_anchor=(0, 1.08))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_trajectories(
+    summaries: Sequence[tuple[Path, Mapping[str, Any]]], tasks: Sequence[int], path: Path
+) -> Path | None:
+    """One panel per task: the world, every method's robot path in its own colour (x: collision) and the
+    pedestrians' paths (grey dots, from the first run; every run replays the same pedestrians only until the
+    robots diverge) from the runs' ``trajectories.npz``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = []
+    for p, s in summaries:
+        f = p.parent / "trajectories.npz"
+        if f.is_file():
+            runs.append((str(s.get("method")), np.load(f)))
+    if not runs:
+        return None
+    wanted = [t for t in tasks if any(t in set(d["task"].tolist()) for _, d in runs)]
+    if not wanted:
+        return None
+    fig, axes = plt.subplots(1, len(wanted), figsize=(6 * len(wanted), 5.5))
+    axes = np.atleast_1d(axes)
+    for ax, task in zip(axes, wanted, strict=True):
+        first = True
+        for k, (method, d) in enumerate(runs):
+            idx = np.flatnonzero(d["task"] == task)
+            if idx.size == 0:
+                continue
+            i = int(idx[0])
+            if first:  # geometry, pedestrians and goal of the first run that has the task
+                for x1, y1, x2, y2 in d["segments"][i][~np.isnan(d["segments"][i][:, 0])]:
+                    ax.plot([x1, x2], [y1, y2], color="black", lw=0.8)
+                for x, y, r in d["circles"][i][~np.isnan(d["circles"][i][:, 0])]:
+                    ax.add_patch(plt.Circle((x, y), r, color="0.75"))
+                peds = d["peds"][i].astype(np.float32)
+                ax.scatter(peds[..., 0].ravel(), peds[..., 1].ravel(), s=1.5, color="0.55", alpha=0.5)
+                ax.plot(*d["goal"][i], "*", color="gold", ms=16, mec="black", zorder=5)
+                ax.set_title(f"task {task} ({d['density'][i]})")
+                first = False
+            xy = d["robot"][i]
+            xy = xy[~np.isnan(xy[:, 0])]
+            color = f"C{k % 10}"
+            ax.plot(xy[:, 0], xy[:, 1], color=color, lw=1.8, label=f"{method}: {d['outcome'][i]}")
+            ax.plot(*xy[0], "o", color=color, ms=6)
+            if str(d["outcome"][i]) == "collision":
+                ax.plot(*xy[-1], "x", color=color, ms=11, mew=3)
+        ax.set_aspect("equal")
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     st = cfg.stage
     runs = st.runs
@@ -272,8 +374,20 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         tex.parent.mkdir(parents=True, exist_ok=True)
         tex.write_text(render_tex(summaries, paper_rows))  # type: ignore[arg-type]
         result["output_tex"] = str(tex)
+    if st.get("figures"):
+        fig_dir = Path(str(st.figures))
+        name = str(bench or "all")
+        figs = [
+            plot_outcomes(summaries, fig_dir / f"outcomes_{name}.png"),
+            plot_trajectories(
+                summaries, [int(t) for t in st.get("trajectory_tasks") or []], fig_dir / f"trajectories_{name}.png"
+            ),
+        ]
+        result["figures"] = [str(f) for f in figs if f is not None]
     print(
-        f"report: {len(summaries)} run(s) -> {out}" + (f", {result['output_tex']}" if "output_tex" in result else ""),
+        f"report: {len(summaries)} run(s) -> {out}"
+        + (f", {result['output_tex']}" if "output_tex" in result else "")
+        + "".join(f", {f}" for f in result.get("figures", [])),
         flush=True,
     )
     return result

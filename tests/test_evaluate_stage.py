@@ -383,6 +383,11 @@ def test_evaluation_trajectories_feed_the_report_figure(tmp_path):
     steps = np.isfinite(d["robot"][0, :, 0]).sum()
     assert steps == recs[0]["steps"] + 1 and np.allclose(d["robot"][0, :steps], d["robot"][0, 0], atol=1e-6)
     assert (~np.isnan(d["segments"][0, :, 0])).sum() > 20  # the ward's walls
+    # the planner's path: never shorter than the straight line (less a cell), around the ward's corners longer
+    for r in recs:
+        assert r["planned_path_m"] >= r["straight_line_m"] - 0.2
+        assert r["path_efficiency_planned"] is None  # the stop controller never succeeds
+    assert max(r["planned_path_m"] / r["straight_line_m"] for r in recs) > 1.05
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         rcfg = compose(
             config_name="config",

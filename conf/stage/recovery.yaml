@@ -15,7 +15,7 @@ policy_config: auto
 # training CR was 0.38 against 0.20 for the nominal policy alone (docs/recovery.md). scratch: a fresh draw.
 init: nominal
 seed_offset: 4241                     # the recovery run's seed = seed + this (its env and weight draws differ from nominal's)
-max_env_steps_per_batch: 2_000_000  # a batch that needs more env steps than this stops with an error (RVF never triggers)
+max_env_steps_per_batch: 2_000_000  # after this many env steps a batch is used short; none at all is an error (RVF never triggers)
 num_envs: 64                          # environments stepped together (all of them, nominal and recovery steps)
 frames_per_batch: 2048                # recovery transitions (decisions) per PPO update
 total_frames: 400_000                 # recovery transitions in all

@@ -60,6 +60,8 @@ class EpisodeMetrics:
         self.straight: torch.Tensor | None = (
             None if goal is None else torch.linalg.vector_norm(goal.to(torch.float64).cpu(), dim=-1).reshape(b)
         )
+        # the global planner's path length at reset, per slot (set by the caller: it needs the simulator state)
+        self.planned: list[float | None] | None = None
         # time near pedestrians (needs truth/ped_*; None when the env does not give them)
         self.near_steps: torch.Tensor | None = None
         # jerk of the executed command (odom v, w): finite differences over consecutive steps
@@ -147,6 +149,7 @@ class EpisodeMetrics:
             n = int(self.steps[i])
             path = float(self.path[i])
             straight = None if self.straight is None else float(self.straight[i])
+            planned = None if self.planned is None else self.planned[i]
             success = int(self.outcome[i]) == 0
             jn = int(self.jerk_n[i])
             rec: dict[str, Any] = dict(extra[i])
@@ -161,6 +164,10 @@ class EpisodeMetrics:
                 recovery_steps=None if self.recovery_steps is None else int(self.recovery_steps[i]),
                 straight_line_m=None if straight is None else round(straight, 4),
                 path_efficiency=round(straight / path, 5) if success and straight is not None and path > 0 else None,
+                planned_path_m=None if planned is None else round(planned, 4),
+                path_efficiency_planned=(
+                    round(planned / path, 5) if success and planned is not None and path > 0 else None
+                ),
                 time_to_goal_s=round(n * self.dt, 3) if success else None,
                 near_ped_steps=None if self.near_steps is None else int(self.near_steps[i]),
                 near_ped_time_s=None if self.near_steps is None else round(int(self.near_steps[i]) * self.dt, 3),
@@ -226,6 +233,7 @@ def _rates(records: list[Mapping[str, Any]]) -> dict[str, Any]:
         mean_time_to_goal=_mean(_vals(succ, "time_to_goal_s")),
         mean_path_length=_mean(_vals(records, "path_length_m")),
         mean_success_path_efficiency=_mean(_vals(succ, "path_efficiency")),
+        mean_success_path_efficiency_planned=_mean(_vals(succ, "path_efficiency_planned")),
         min_min_clearance=min(_vals(records, "min_clearance_m"), default=None),
         mean_near_ped_time=_mean(_vals(near, "near_ped_time_s")),
         near_ped_time_share=(

@@ -266,9 +266,11 @@ class RecoveryCollector:
     def collect(self, min_transitions: int, max_env_steps: int = 5_000_000) -> tuple[TensorDictBase, dict[str, Any]]:
         """Step until at least ``min_transitions`` recovery transitions are closed; return them and statistics.
 
+        After ``max_env_steps`` environment steps the batch is returned short (``stats["starved"]``).
+
         Raises:
-            RuntimeError: ``max_env_steps`` environment steps passed without enough decisions (the RVF score
-                never reaches ``eps_on``: wrong thresholds for this RVF?).
+            RuntimeError: ``max_env_steps`` environment steps passed without a single closed decision (the RVF
+                score never reaches ``eps_on``: wrong thresholds for this RVF?).
         """
         if self.td is None:
             self._start()
@@ -284,8 +286,12 @@ class RecoveryCollector:
             "timeout": 0,
             "handoff_ends": 0,
             "handoff_failures": 0,
+            "starved": False,
         }
         while self.assembler.ready < int(min_transitions):
+            if stats["steps"] >= max_env_steps and self.assembler.ready > 0:
+                stats["starved"] = True  # a short batch rather than none (logged by the stage)
+                break
             if stats["steps"] >= max_env_steps:
                 raise RuntimeError(
                     f"recovery: {stats['steps']:,} env steps gave {self.assembler.ready} recovery transitions "

@@ -177,3 +177,47 @@ class Planner:
         r, c = self.cell_of(state["start"][:, :2], state["origin"])
         d = state["plan_dist"].gather(1, (r * cols + c)[:, None])[:, 0]
         return d < BLOCKED_COST
+
+
+def planned_path(
+    state: dict[str, torch.Tensor], index: int, cfg: PlannerConfig, max_len: int = 4000
+) -> list[tuple[float, float]]:
+    """The global path of environment ``index`` from the robot's cell to the goal, as cell centres (world frame),
+    following the cost-to-go field downhill (8-connected, as the planner's own next hops). Empty when the
+    state has no plan. For pictures and metrics at reset, not for a control step (a Python walk)."""
+    if "plan_dist" not in state:
+        return []
+    rows, cols = cfg.size
+    res = cfg.resolution
+    dist = state["plan_dist"][index].reshape(rows, cols).cpu()
+    origin = state["origin"][index].cpu()
+    x, y = state["pose"][index, :2].cpu().tolist()
+    r, c = int((y - origin[1]) // res), int((x - origin[0]) // res)
+    r, c = min(max(r, 0), rows - 1), min(max(c, 0), cols - 1)
+    out = []
+    for _ in range(max_len):
+        out.append((float(origin[0]) + (c + 0.5) * res, float(origin[1]) + (r + 0.5) * res))
+        best, nxt = dist[r, c], None
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr, cc = r + dr, c + dc
+                if (dr or dc) and 0 <= rr < rows and 0 <= cc < cols and dist[rr, cc] < best:
+                    best, nxt = dist[rr, cc], (rr, cc)
+        if nxt is None:
+            break
+        r, c = nxt
+    return out
+
+
+def planned_path_length(state: dict[str, torch.Tensor], index: int, cfg: PlannerConfig) -> float | None:
+    """Length (m) of :func:`planned_path` from the robot's position to the goal: the robot to its cell's
+    successor, the cell-centre polyline, and its end to the goal; ``None`` when the goal is unreachable."""
+    if "plan_dist" not in state:
+        return None
+    pts = planned_path(state, index, cfg)
+    goal = state["goal"][index].cpu().tolist()
+    end = pts[-1]
+    if math.hypot(end[0] - goal[0], end[1] - goal[1]) > 1.5 * cfg.resolution:
+        return None  # the walk stopped before the goal (a blocked start)
+    xy = [tuple(state["pose"][index, :2].cpu().tolist()), *pts[1:], tuple(goal)]
+    return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(xy[:-1], xy[1:], strict=True)))

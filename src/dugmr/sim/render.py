@@ -15,6 +15,7 @@ import torch
 from PIL import Image, ImageDraw
 
 from dugmr.sim.config import EnvConfig
+from dugmr.sim.planner import planned_path
 
 
 def render_state(
@@ -54,7 +55,7 @@ def render_state(
 
     img = Image.new("RGB", (size, size), (255, 255, 255))
     draw = ImageDraw.Draw(img)
-    path = _path_points(state, index, cfg)
+    path = planned_path(state, index, cfg.planner)
     if len(path) > 1:
         draw.line([px(*p) for p in path], fill=(170, 200, 240), width=3)
     for x1, y1, x2, y2 in seg.tolist():
@@ -92,32 +93,6 @@ def render_state(
 
 def _disc(draw: ImageDraw.ImageDraw, c: tuple[float, float], r: float, fill: tuple[int, int, int]) -> None:
     draw.ellipse([c[0] - r, c[1] - r, c[0] + r, c[1] + r], fill=fill)
-
-
-def _path_points(state: dict[str, torch.Tensor], index: int, cfg: EnvConfig, max_len: int = 2000) -> list:
-    """Global path from the robot's cell, following the cost-to-go field down to the goal."""
-    if "plan_dist" not in state:
-        return []
-    rows, cols = cfg.planner.size
-    res = cfg.planner.resolution
-    dist = state["plan_dist"][index].reshape(rows, cols).cpu()
-    origin = state["origin"][index].cpu()
-    x, y = state["pose"][index, :2].cpu().tolist()
-    r, c = int((y - origin[1]) // res), int((x - origin[0]) // res)
-    r, c = min(max(r, 0), rows - 1), min(max(c, 0), cols - 1)
-    out = []
-    for _ in range(max_len):
-        out.append((float(origin[0]) + (c + 0.5) * res, float(origin[1]) + (r + 0.5) * res))
-        best, nxt = dist[r, c], None
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                rr, cc = r + dr, c + dc
-                if (dr or dc) and 0 <= rr < rows and 0 <= cc < cols and dist[rr, cc] < best:
-                    best, nxt = dist[rr, cc], (rr, cc)
-        if nxt is None:
-            break
-        r, c = nxt
-    return out
 
 
 def write_gif(frames: Sequence[np.ndarray], path: str | Path, fps: int = 10) -> Path:

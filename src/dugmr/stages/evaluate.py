@@ -40,6 +40,7 @@ from dugmr.benchmark import trajectories as traj_io
 from dugmr.benchmark.metrics import NEAR_PED_DISTANCE, EpisodeMetrics, summarize
 from dugmr.benchmark.trajectories import TrajectoryRecorder
 from dugmr.envs import make_env
+from dugmr.sim.planner import planned_path_length
 from dugmr.sim.robot import command_to_action
 from dugmr.sim.worlds import WorldSpec
 from dugmr.stages.common import resolved, seed_everything
@@ -223,6 +224,8 @@ def run_batch(
     td = env.reset(reset_td)
     controller.reset(None)
     metrics = EpisodeMetrics(td, base.cfg.dt, near_ped_distance)
+    state = base.world_state()
+    metrics.planned = [planned_path_length(state, i, base.cfg.planner) for i in range(k)]  # once, at reset
     recorder = TrajectoryRecorder(base, trajectory_stride) if trajectories is not None else None
     idle = command_to_action(torch.zeros(k, 2), base.cfg.robot).clamp(-1.0, 1.0).to(torch.float32)
     keys = list(controller.in_keys)

@@ -225,6 +225,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         metrics["train/recovery_fraction"] = cstats["recovery_steps"] / steps
         metrics["train/activations_per_1k_steps"] = 1000.0 * cstats["activations"] / steps
         metrics["train/env_steps"] = cstats["steps"]
+        metrics["train/short_batch"] = bool(cstats["starved"])  # stage.max_env_steps_per_batch reached
         metrics["train/handoff_failure_rate"] = (
             cstats["handoff_failures"] / cstats["handoff_ends"] if cstats["handoff_ends"] else float("nan")
         )

@@ -6,6 +6,12 @@ process CPU clock (mean: robust when other jobs share the CPU). Prints a Markdow
 
     OMP_NUM_THREADS=1 python scripts/bench_controller.py
     OMP_NUM_THREADS=1 python scripts/bench_controller.py --batch 1 16 --steps 30 --json bench.json
+    python scripts/bench_controller.py --dugm-r checkpoints/dugm --threads 2       # DUGM-R live latency
+
+``--dugm-r RUN``: the DUGM-R controller's latency for one live step at batch 1, from scan to command: the
+Tracker (clustering, association, Kalman update), the DUGM observation, then the switching controller (RVF,
+nominal and recovery actors, switch). Each part is timed per step over ``--steps`` steps of a real episode
+(the simulator's own step is not counted); prints median and p99 per part and for the sum.
 """
 
 from __future__ import annotations
@@ -59,6 +65,68 @@ def bench(name: str, batch: int, steps: int, warmup: int, seed: int, overrides: 
     }
 
 
+@torch.no_grad()
+def bench_dugm_r(run: Path, steps: int, warmup: int, seed: int) -> list[dict]:
+    """Per-step wall time (ms) of tracker, observation, controller and their sum for DUGM-R at B = 1."""
+    from omegaconf import OmegaConf
+
+    from dugmr.control.switching import SwitchingController
+    from dugmr.stages.evaluate import env_requirements
+    from dugmr.stages.nominal_ppo import build_env
+
+    cfg = OmegaConf.load(run / "config.yaml")
+    req = env_requirements(SwitchingController, OmegaConf.create({"checkpoint": str(run / "nominal.pt")}), cfg)
+    env = build_env(cfg, 1, seed)
+    ctrl = SwitchingController.from_artifacts(
+        run / "nominal.pt", run / "rvf.pt", run / "recovery.pt", run / "thresholds.json", env, req["observation"]
+    )
+    times: dict[str, list[float]] = {"tracker": [], "observation": [], "controller": []}
+    current: dict[str, float] = {}
+    for t in env.transform:
+        name = type(t).__name__
+        key = "tracker" if name == "Tracker" else "observation" if hasattr(t, "compute") else None
+        if key is None:
+            continue
+        fn = t._step
+
+        def timed(*a, _fn=fn, _key=key, **k):
+            t0 = time.perf_counter()
+            try:
+                return _fn(*a, **k)
+            finally:
+                current[_key] = current.get(_key, 0.0) + 1000 * (time.perf_counter() - t0)
+
+        t._step = timed
+    td = env.reset()
+    for i in range(warmup + steps):
+        t0 = time.perf_counter()
+        td = ctrl(td)
+        ctrl_ms = 1000 * (time.perf_counter() - t0)
+        current.clear()
+        td = env.step(td)
+        if i >= warmup:
+            times["tracker"].append(current.get("tracker", 0.0))
+            times["observation"].append(current.get("observation", 0.0))
+            times["controller"].append(ctrl_ms)
+        td = env.step_mdp(td)
+        if bool(td.get("done").any()):
+            td = env.reset()
+            ctrl.reset()
+    env.close()
+    parts = {k: np.asarray(v) for k, v in times.items()}
+    parts["scan to command"] = sum(parts.values())
+    return [
+        {
+            "part": k,
+            "steps": steps,
+            "median_ms": float(np.median(v)),
+            "p99_ms": float(np.percentile(v, 99)),
+            "mean_ms": float(v.mean()),
+        }
+        for k, v in parts.items()
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controllers", nargs="+", default=["stop", "dwa", "mppi", "orca"])
@@ -68,8 +136,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=10007)
     p.add_argument("--set", nargs="*", default=[], help="controller.field=value, e.g. mppi.batch_size=500")
     p.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
+    p.add_argument("--dugm-r", type=Path, default=None, help="a DUGM-R artifact directory: live latency at B = 1")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
     args = p.parse_args(argv)
-    torch.set_num_threads(1)
+    torch.set_num_threads(args.threads)
+    if args.dugm_r is not None:
+        rows = bench_dugm_r(args.dugm_r, max(args.steps, 200), args.warmup, args.seed)
+        print(f"DUGM-R live step at B = 1, {torch.get_num_threads()} torch thread(s), {rows[0]['steps']} steps")
+        print("| part | median ms | p99 ms | mean ms |")
+        print("|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['part']} | {r['median_ms']:.2f} | {r['p99_ms']:.2f} | {r['mean_ms']:.2f} |")
+        if args.json:
+            args.json.write_text(json.dumps({"rows": rows, "torch": torch.__version__}, indent=2))
+        return 0
     overrides: dict[str, dict] = {}
     for item in args.set:
         key, _, value = item.partition("=")

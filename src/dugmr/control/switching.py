@@ -207,9 +207,13 @@ class SwitchingController(PolicyController):
         score = self.score(td)
         finite_score = torch.isfinite(score)
         active = switch_rule(score, self.recovery_active, self.eps_on, self.eps_return)
-        a_nom = self._deterministic(self.actor, td)
-        a_rec = self._deterministic(self.recovery_actor, td)
-        action = torch.where(active[:, None], a_rec, a_nom)
+        # Only the policy in control runs for each environment (one network pass fewer per step)
+        action = torch.zeros(b, 2, device=td.device)
+        for actor, mask in ((self.actor, ~active), (self.recovery_actor, active)):
+            if bool(mask.all()):
+                action = self._deterministic(actor, td)
+            elif bool(mask.any()):
+                action[mask] = self._deterministic(actor, td[mask])
         fault = ~finite_score | ~torch.isfinite(action).all(dim=-1)
         if bool(fault.any()):
             stop = self.command_action(torch.zeros(b, 2, device=td.device)).to(action.dtype)

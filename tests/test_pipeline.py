@@ -43,8 +43,8 @@ def test_quick_preset_reaches_every_stage_of_the_pipeline(tmp_path):
     cfg = compose_cfg(tmp_path, "pipeline=dugm_r", "experiment=quick")
     assert cfg.stage.name == "pipeline"
     st = cfg.pipeline.stages
-    assert st.nominal.total_frames == 61_440 and st.rvf_collect.episodes == 256
-    assert st.calibrate.fallback == "closest" and st.recovery.total_frames == 3072
+    assert st.nominal.total_frames == 491_520 and st.rvf_collect.episodes == 256
+    assert st.calibrate.fallback == "closest" and st.recovery.total_frames == 8192
     assert list(cfg.pipeline.order) == ["nominal", "rvf_collect", "rvf_train", "calibrate", "recovery", "evaluate"]
     assert str(st.recovery.rvf) == f"{tmp_path}/rvf.pt"  # every stage looks in the shared run directory
     # the preset still configures the nominal stage alone

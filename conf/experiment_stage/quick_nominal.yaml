@@ -1,5 +1,5 @@
 # @package _global_
-# About 5 minutes on 2 cores: checks the pipeline end to end, not a trained policy.
+# About a minute on 2 cores (65 s measured): checks the stage end to end, not a trained policy.
 # dugmr stage=nominal experiment=quick
 stage:
   num_envs: 32

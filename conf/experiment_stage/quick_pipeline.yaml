@@ -1,12 +1,12 @@
 # @package _global_
 # experiment=quick for pipeline=dugm_r: the whole chain in about 15 minutes on 2 cores (measured in
-# docs/recovery.md). It checks the chain end to end; the policies it trains are not meant to be good.
+# docs/recovery.md). It checks the chain end to end; its policies are far from the committed ones.
 pipeline:
   stages:
-    nominal:                      # as experiment=quick for stage=nominal
-      num_envs: 32
+    nominal:                      # as experiment=quick for stage=nominal, with 8x the frames: at 61,440 the
+      num_envs: 32                # policy never reaches a goal, and the RVF then sees almost no collisions
       frames_per_batch: 2048
-      total_frames: 61_440        # 30 updates
+      total_frames: 491_520       # 240 updates, ~9 minutes
       eval: {every: 15, episodes: 16, max_steps: 300}
       checkpoint: {every: 5}
     rvf_collect:
@@ -22,7 +22,7 @@ pipeline:
     recovery:
       num_envs: 32
       frames_per_batch: 512
-      total_frames: 3072          # 6 updates
+      total_frames: 8192          # 16 updates
       max_env_steps_per_batch: 60_000
       ppo: {minibatch_size: 128, epochs: 2}
       eval: {every: 3, episodes: 16, max_steps: 300}

@@ -1,7 +1,7 @@
 """Nominal policy stage: PPO with TorchRL on the simulator's nominal reward (paper, Sec. Nominal Policy).
 
     dugmr stage=nominal observation=dugm seed=0                # default budget
-    dugmr stage=nominal experiment=quick                        # ~5 minutes on 2 cores
+    dugmr stage=nominal experiment=quick                        # ~1 minute on 2 cores
     dugmr stage=nominal observation=dugm experiment=paper_cpu   # the full local budget (~2 h)
     dugmr stage=nominal resume=<run_dir>                        # continue after an interruption
 

@@ -226,3 +226,25 @@ def test_switching_controller_on_the_evaluation_stage(run_dir, tmp_path):
     assert summary["episodes"] == 3
     recs = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert all(r["recovery_steps"] == r["steps"] for r in recs)  # always in the recovery band
+
+
+def test_collector_returns_a_short_batch_or_fails_when_the_rvf_never_triggers(run_dir):
+    from omegaconf import OmegaConf
+
+    from dugmr.models import make_actor
+    from dugmr.recovery import RecoveryCollector
+    from dugmr.stages.nominal_ppo import build_env, load_policy
+    from dugmr.stages.rvf_train import load_rvf
+
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    env = build_env(cfg, 4, 0, exclude=["scan", "tracks", "truth", "final_goal"])
+    nominal = load_policy(run_dir / "nominal.pt", "ogm", env)
+    rvf = load_rvf(run_dir / "rvf.pt")  # score 0.5 everywhere
+    recovery = make_actor(env.observation_spec, env.action_spec, cfg.model)
+    always = RecoveryCollector(env, nominal, recovery, rvf, eps_on=0.5, eps_return=0.25)
+    batch, stats = always.collect(100, max_env_steps=8)  # 2 control steps of 4 envs: 4 closed decisions
+    assert stats["starved"] and stats["steps"] == 8 and int(batch.batch_size[0]) >= 4
+    never = RecoveryCollector(env, nominal, recovery, rvf, eps_on=0.9, eps_return=0.25)
+    with pytest.raises(RuntimeError, match="rarely reaches eps_on"):
+        never.collect(10, max_env_steps=40)
+    env.close()

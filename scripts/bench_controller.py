@@ -71,6 +71,7 @@ def bench_dugm_r(run: Path, steps: int, warmup: int, seed: int) -> list[dict]:
     from omegaconf import OmegaConf
 
     from dugmr.control.switching import SwitchingController
+    from dugmr.stages.common import Timers, instrument_env
     from dugmr.stages.evaluate import env_requirements
     from dugmr.stages.nominal_ppo import build_env
 
@@ -81,32 +82,19 @@ def bench_dugm_r(run: Path, steps: int, warmup: int, seed: int) -> list[dict]:
         run / "nominal.pt", run / "rvf.pt", run / "recovery.pt", run / "thresholds.json", env, req["observation"]
     )
     times: dict[str, list[float]] = {"tracker": [], "observation": [], "controller": []}
-    current: dict[str, float] = {}
-    for t in env.transform:
-        name = type(t).__name__
-        key = "tracker" if name == "Tracker" else "observation" if hasattr(t, "compute") else None
-        if key is None:
-            continue
-        fn = t._step
-
-        def timed(*a, _fn=fn, _key=key, **k):
-            t0 = time.perf_counter()
-            try:
-                return _fn(*a, **k)
-            finally:
-                current[_key] = current.get(_key, 0.0) + 1000 * (time.perf_counter() - t0)
-
-        t._step = timed
+    timers = Timers()
+    instrument_env(env, timers)  # the stages' own time split: sim, tracker, observation
     td = env.reset()
     for i in range(warmup + steps):
         t0 = time.perf_counter()
         td = ctrl(td)
         ctrl_ms = 1000 * (time.perf_counter() - t0)
-        current.clear()
+        timers.pop()
         td = env.step(td)
+        split = timers.pop()
         if i >= warmup:
-            times["tracker"].append(current.get("tracker", 0.0))
-            times["observation"].append(current.get("observation", 0.0))
+            times["tracker"].append(1000 * split.get("tracker", 0.0))
+            times["observation"].append(1000 * split.get("observation", 0.0))
             times["controller"].append(ctrl_ms)
         td = env.step_mdp(td)
         if bool(td.get("done").any()):

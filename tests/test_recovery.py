@@ -210,8 +210,10 @@ def test_recovery_stage_refuses_missing_thresholds(run_dir, tmp_path):
 def test_switching_controller_on_the_evaluation_stage(run_dir, tmp_path):
     from dugmr.stages import evaluate
 
-    if not (run_dir / "recovery.pt").is_file():
-        pytest.skip("needs the stage test's recovery.pt")
+    if not (run_dir / "recovery.pt").is_file():  # run alone: a recovery policy as the stage would write it
+        from dugmr.stages.common import atomic_save, load_checkpoint
+
+        atomic_save(load_checkpoint(run_dir / "nominal.pt") | {"stage": "recovery"}, run_dir / "recovery.pt")
     cfg = compose_cfg(
         tmp_path,
         "stage=evaluate",

@@ -124,6 +124,14 @@ class PolicyController(Controller):
         robot = robot_config_of(env) if env is not None else RobotConfig()
         return cls(params["actor"], robot=robot)
 
+    @classmethod
+    def from_node(cls, node: Mapping[str, Any], checkpoint: Any, env: Any, observation: str) -> Controller:
+        """The controller of a config node (``conf/controller/policy.yaml``) with its nominal ``checkpoint``
+        (a checked path) loaded for ``env`` and ``observation``."""
+        from dugmr.stages.nominal_ppo import load_policy
+
+        return cls.from_config({"actor": load_policy(checkpoint, observation, env)}, env)
+
     def act(self, td: TensorDictBase) -> torch.Tensor:
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 

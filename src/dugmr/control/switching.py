@@ -115,6 +115,15 @@ class SwitchingController(PolicyController):
         return cls(robot=robot, **params)
 
     @classmethod
+    def from_node(cls, node: Mapping[str, Any], checkpoint: Any, env: Any, observation: str) -> Controller:
+        """From ``conf/controller/dugm_r.yaml``: ``checkpoint`` (the nominal policy), ``rvf``, ``recovery`` and
+        ``thresholds`` (see :meth:`from_artifacts`)."""
+        for field in ("rvf", "recovery", "thresholds"):
+            if not node.get(field):
+                raise ValueError(f"controller={node.get('name')} needs controller.{field}=<path>")
+        return cls.from_artifacts(checkpoint, node["rvf"], node["recovery"], node["thresholds"], env, observation)
+
+    @classmethod
     def from_artifacts(
         cls,
         nominal: str | Path,

@@ -54,9 +54,12 @@ class TransitionAssembler:
     continuation) and ``next``: ``observation``, ``reward`` [N, 1], ``done`` and ``terminated`` [N, 1].
     """
 
-    def __init__(self, batch: int, log_prob_key: str = "action_log_prob") -> None:
+    def __init__(
+        self, batch: int, log_prob_key: str = "action_log_prob", reward_cfg: RecoveryRewardConfig | None = None
+    ) -> None:
         self.batch = int(batch)
         self.log_prob_key = log_prob_key
+        self.reward_cfg = reward_cfg or RecoveryRewardConfig()  # the outcome and handoff terms
         self.open = torch.zeros(self.batch, dtype=torch.bool)
         self.pending: TensorDictBase | None = None
         self.closed: list[TensorDictBase] = []
@@ -141,9 +144,6 @@ class TransitionAssembler:
                 ended, next_obs, torch.ones(b, dtype=torch.bool), success | collision, handoff=ended & ~recovery
             )
             self.open &= ~ended
-
-    #: the outcome terms (set by :class:`RecoveryCollector` from its reward config; defaults are the paper's)
-    reward_cfg: RecoveryRewardConfig = RecoveryRewardConfig()
 
     def _outcome_terms(
         self, success: torch.Tensor, collision: torch.Tensor, timeout: torch.Tensor, handoff_failed: torch.Tensor
@@ -246,8 +246,7 @@ class RecoveryCollector:
         self.reward_cfg = reward_cfg or RecoveryRewardConfig()
         self.log_prob_key = log_prob_key
         self.b = int(env.batch_size[0])
-        self.assembler = TransitionAssembler(self.b, log_prob_key)
-        self.assembler.reward_cfg = self.reward_cfg
+        self.assembler = TransitionAssembler(self.b, log_prob_key, self.reward_cfg)
         self.td: TensorDictBase | None = None
         self.t = 0
 
@@ -324,20 +323,18 @@ class RecoveryCollector:
                 "reg": rewards.recovery_regularization(action, self.prev_action, cfg),
             }
             success, collision, timeout = (nxt.get(k).reshape(-1) for k in ("success", "collision", "timeout"))
-            flags = [success, collision, timeout]
             before = self.assembler.open.clone()
             self.assembler.step(td, mode, action, log_prob, terms, nxt, done, success, collision, timeout, t=self.t)
             # statistics
             stats["steps"] += self.b
             stats["recovery_steps"] += int(mode.sum())
             stats["activations"] += int((mode & ~self.mode).sum())
-            ended = done
-            stats["episodes"] += int(ended.sum())
-            for name, flag in zip(("success", "collision", "timeout"), flags, strict=True):
-                stats[name] += int((ended & flag).sum())
-            handoff = ended & before & ~mode
+            stats["episodes"] += int(done.sum())
+            for name, flag in (("success", success), ("collision", collision), ("timeout", timeout)):
+                stats[name] += int((done & flag).sum())
+            handoff = done & before & ~mode  # the episode ended during a nominal continuation
             stats["handoff_ends"] += int(handoff.sum())
-            stats["handoff_failures"] += int((handoff & (flags[1] | flags[2])).sum())
+            stats["handoff_failures"] += int((handoff & (collision | timeout)).sum())
             # next step: reset environments start under the nominal policy with a zero previous action
             self.mode = mode & ~done
             self.prev_action = torch.where(done[:, None], torch.zeros_like(action), action)

@@ -153,25 +153,12 @@ def policy_checkpoint(node: DictConfig) -> Path:
 
 
 def build_controller(cls: type, node: DictConfig, env: Any, observation: str) -> Any:
-    """The controller for ``env``: a policy from its checkpoint, else through the controller factory."""
-    if hasattr(cls, "from_artifacts"):  # DUGM-R: nominal, RVF, recovery and thresholds from their files
-        for field in ("rvf", "recovery", "thresholds"):
-            if not node.get(field):
-                raise ValueError(f"controller={node.get('name')} needs controller.{field}=<path>")
-        return cls.from_artifacts(  # type: ignore[attr-defined]
-            policy_checkpoint(node), node.rvf, node.recovery, node.thresholds, env=env, observation=observation
-        )
-    if _is_policy(cls):
-        from dugmr.stages.nominal_ppo import load_policy
+    """The controller for ``env``: a learned one from its artifacts, else through the controller factory."""
+    if _is_policy(cls):  # learned: the class loads its own artifacts (a policy: one checkpoint; DUGM-R: four)
+        return cls.from_node(node, policy_checkpoint(node), env, observation)  # type: ignore[attr-defined]
+    from dugmr.control.factory import make_controller
 
-        actor = load_policy(policy_checkpoint(node), observation, env)
-        return cls.from_config({"actor": actor}, env)  # type: ignore[attr-defined]
-    params = {k: v for k, v in resolved(node).items() if k not in ("label",)}
-    try:
-        from dugmr.control.factory import make_controller
-    except ImportError:  # the factory's contract: import _target_, call its from_config(params, env)
-        return cls.from_config({k: v for k, v in params.items() if k not in ("name", "_target_")}, env)  # type: ignore[attr-defined]
-    return make_controller(OmegaConf.create(params), env)
+    return make_controller(OmegaConf.create({k: v for k, v in resolved(node).items() if k != "label"}), env)
 
 
 def method_name(node: DictConfig, observation: str) -> str:

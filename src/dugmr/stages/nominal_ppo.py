@@ -47,6 +47,7 @@ from dugmr.stages.common import (
     instrument_env,
     load_checkpoint,
     plot_curves,
+    ppo_epochs,
     prepare_run,
     resolved,
     rng_state,
@@ -167,7 +168,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         clip_value=ppo.clip_value,
     )
     optim = torch.optim.Adam(loss_module.parameters(), lr=float(ppo.lr), eps=float(ppo.adam_eps))
-    actor_params, critic_params = list(actor.parameters()), list(critic.parameters())  # shared with the loss
 
     # Resume: networks, optimizer, counters, RNG
     frames, updates, wall_before = 0, 0, 0.0
@@ -259,37 +259,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             bootstrap_values(critic, batch)
             advantage(batch)
         gae_s = time.perf_counter() - t_update
-        tk = loss_module.tensor_keys
-        needed = [
-            *actor.in_keys,
-            *critic.in_keys,
-            tk.action,
-            tk.sample_log_prob,
-            tk.advantage,
-            tk.value_target,
-            tk.value,
-        ]
-        data = batch.select(*dict.fromkeys(needed)).reshape(-1)  # minibatch indexing copies only these
-        sums: dict[str, float] = {}
-        steps = 0
-        for _ in range(int(ppo.epochs)):
-            for idx in torch.randperm(n, generator=gen).split(int(ppo.minibatch_size)):
-                out = loss_module(data[idx])
-                loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", torch.zeros(()))
-                optim.zero_grad(set_to_none=True)
-                loss.backward()
-                # Clipped per network: one joint norm would let the critic's larger gradient shrink the actor's
-                actor_norm = torch.nn.utils.clip_grad_norm_(actor_params, float(ppo.max_grad_norm))
-                critic_norm = torch.nn.utils.clip_grad_norm_(critic_params, float(ppo.max_grad_norm))
-                optim.step()
-                for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx"):
-                    if k in out.keys():
-                        sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
-                sums["grad_norm_actor"] = sums.get("grad_norm_actor", 0.0) + float(actor_norm)
-                sums["grad_norm_critic"] = sums.get("grad_norm_critic", 0.0) + float(critic_norm)
-                steps += 1
+        losses = ppo_epochs(loss_module, actor, critic, batch, ppo, optim, gen)
         collector.update_policy_weights_()
-        metrics.update({f"loss/{k}": v / max(steps, 1) for k, v in sums.items()})
+        metrics.update({f"loss/{k}": v for k, v in losses.items()})
         metrics["loss/lr"] = lr
         metrics["loss/value_mean"] = float(batch["state_value"].mean())
         update_s = time.perf_counter() - t_update

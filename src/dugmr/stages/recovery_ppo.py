@@ -44,8 +44,11 @@ from dugmr.stages.common import (
     Progress,
     atomic_save,
     config_hash,
+    evaluate,
     first_episode_outcomes,
     load_checkpoint,
+    outcome_summary,
+    ppo_epochs,
     resolved,
     rng_state,
     seed_everything,
@@ -96,16 +99,9 @@ def validate(controller: SwitchingController, env: EnvBase, seed: int, max_steps
         controller.reset(mask)
 
     outcome, speed_sum, steps, _ = first_episode_outcomes(env, td, policy, int(max_steps), on_done=on_done)
-    succ = outcome == 1
-    speeds = speed_sum[succ] / steps[succ].clamp(min=1)
-    return {
-        "eval/SR": float(succ.float().mean()),
-        "eval/CR": float((outcome == 2).float().mean()),
-        "eval/TR": float((outcome == 3).float().mean()),
-        "eval/speed": float(speeds.mean()) if bool(succ.any()) else float("nan"),
-        "eval/recovery_fraction": float(rec_steps.sum() / steps.sum().clamp(min=1)),
-        "eval/episodes": float(b),
-    }
+    out = outcome_summary(outcome, speed_sum, steps)
+    out["eval/recovery_fraction"] = float(rec_steps.sum() / steps.sum().clamp(min=1))
+    return out
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -163,7 +159,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         normalize_advantage=bool(ppo.normalize_advantage),
     )
     optim = torch.optim.Adam(loss_module.parameters(), lr=float(ppo.lr), eps=float(ppo.adam_eps))
-    actor_params, critic_params = list(actor.parameters()), list(critic.parameters())
     lp_key = loss_module.tensor_keys.sample_log_prob
     switching = SwitchingController(nominal, actor, rvf, eps_on, eps_return)
 
@@ -196,8 +191,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     baseline: dict[str, float] = {}
     if updates == 0 and st.eval.baseline:  # the nominal policy alone on the same validation tasks
         with set_exploration_type(ExplorationType.DETERMINISTIC):
-            from dugmr.stages.common import evaluate
-
             baseline = {
                 k.replace("eval/", "baseline/"): v
                 for k, v in evaluate(nominal, eval_env, int(st.eval.seed), int(st.eval.max_steps)).items()
@@ -247,31 +240,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         batch.set(("next", "reward"), batch.get(("next", "reward")) * float(ppo.reward_scale))
         semi_mdp_advantage(batch, critic, float(ppo.gamma), float(ppo.lmbda))
         actor.train()
-        tk = loss_module.tensor_keys
-        data = batch.select(
-            *dict.fromkeys(
-                [*actor.in_keys, *critic.in_keys, tk.action, lp_key, tk.advantage, tk.value_target, tk.value]
-            )
-        )
-        sums: dict[str, float] = {}
-        nsteps = 0
-        for _ in range(int(ppo.epochs)):
-            for idx in torch.randperm(n, generator=gen).split(int(ppo.minibatch_size)):
-                out = loss_module(data[idx])
-                loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", torch.zeros(()))
-                optim.zero_grad(set_to_none=True)
-                loss.backward()
-                actor_norm = torch.nn.utils.clip_grad_norm_(actor_params, float(ppo.max_grad_norm))
-                critic_norm = torch.nn.utils.clip_grad_norm_(critic_params, float(ppo.max_grad_norm))
-                optim.step()
-                for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx"):
-                    if k in out.keys():
-                        sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
-                sums["grad_norm_actor"] = sums.get("grad_norm_actor", 0.0) + float(actor_norm)
-                sums["grad_norm_critic"] = sums.get("grad_norm_critic", 0.0) + float(critic_norm)
-                nsteps += 1
+        losses = ppo_epochs(loss_module, actor, critic, batch, ppo, optim, gen)
         actor.eval()
-        metrics.update({f"loss/{k}": v / max(nsteps, 1) for k, v in sums.items()})
+        metrics.update({f"loss/{k}": v for k, v in losses.items()})
         metrics["loss/lr"] = lr
         update_s = time.perf_counter() - t1
 

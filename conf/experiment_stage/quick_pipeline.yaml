@@ -1,12 +1,12 @@
 # @package _global_
-# experiment=quick for pipeline=dugm_r: the whole chain in about 15 minutes on 2 cores (measured in
+# experiment=quick for pipeline=dugm_r: the whole chain in about 11 minutes on 2 cores (measured in
 # docs/recovery.md). It checks the chain end to end; its policies are far from the committed ones.
 pipeline:
   stages:
     nominal:                      # as experiment=quick for stage=nominal, with 8x the frames: at 61,440 the
       num_envs: 32                # policy never reaches a goal, and the RVF then sees almost no collisions
       frames_per_batch: 2048
-      total_frames: 491_520       # 240 updates, ~9 minutes
+      total_frames: 491_520       # 240 updates, 8 minutes measured
       eval: {every: 15, episodes: 16, max_steps: 300}
       checkpoint: {every: 5}
     rvf_collect:

@@ -9,7 +9,7 @@ import torch
 from torchrl.envs.utils import check_env_specs
 
 from dugmr import rewards
-from dugmr.sim import geometry
+from dugmr.sim import geometry, kernels
 from dugmr.sim.config import EnvConfig, PedestrianConfig, ProceduralWorldConfig
 from dugmr.sim.env import NavEnv
 
@@ -163,9 +163,13 @@ def _side_wall_pose(s, b, dist):
     return torch.tensor([xy[0], xy[1], math.atan2(t[1], t[0])])
 
 
-@pytest.fixture
-def empty_env():
-    env = NavEnv(EnvConfig(**EMPTY_STRAIGHT), num_envs=2, seed=4)
+BACKENDS = ["torch", pytest.param("numba", marks=pytest.mark.skipif(not kernels.AVAILABLE, reason="no numba"))]
+
+
+@pytest.fixture(params=BACKENDS)
+def empty_env(request):
+    """Two empty straight corridors, on the torch reference step and on the fused numba step."""
+    env = NavEnv(EnvConfig(backend=request.param, **EMPTY_STRAIGHT), num_envs=2, seed=4)
     return env, env.reset()
 
 
@@ -197,8 +201,9 @@ def test_success_on_goal(empty_env):
     assert not out["success"][0].item()
 
 
-def test_timeout_after_max_steps():
-    cfg = EnvConfig(max_steps=3, **EMPTY_STRAIGHT)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_timeout_after_max_steps(backend):
+    cfg = EnvConfig(max_steps=3, backend=backend, **EMPTY_STRAIGHT)
     env = NavEnv(cfg, num_envs=2, seed=0)
     td = env.reset()
     for i in range(3):
@@ -322,12 +327,44 @@ def test_truth_only_under_truth():
         assert key not in out.keys()
 
 
-def test_nan_action_raises():
-    env = NavEnv(EnvConfig(), num_envs=2, seed=0)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_nan_action_raises(backend):
+    env = NavEnv(EnvConfig(backend=backend), num_envs=2, seed=0)
     td = env.reset()
+    pose = env.world_state()["pose"].clone()
     td["action"] = torch.tensor([[0.0, 0.0], [math.nan, 0.0]])
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match=r"finite.*environment\(s\) \[1\]"):
         env.step(td)
+    torch.testing.assert_close(env.world_state()["pose"], pose)  # nothing moved
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="no numba")
+def test_fused_step_equals_torch_step():
+    """The compiled robot step (kernels.robot_step) against the torch code it replaces, term by term, with
+    collisions, goals and timeouts forced into the batch."""
+    envs = [NavEnv(EnvConfig(backend=b, max_steps=25), num_envs=12, seed=5) for b in ("torch", "numba")]
+    tds = [e.reset() for e in envs]
+    for e in envs:  # env 0 starts at its goal, env 1 against a wall, env 2 next to the goal
+        s = e.world_state()
+        s["pose"][0, :2] = s["goal"][0]
+        s["pose"][1] = _side_wall_pose(s, 1, 0.17)
+        s["pose"][2, :2] = s["goal"][2] + torch.tensor([0.3, 0.0])
+    seen = torch.zeros(3, dtype=torch.bool)
+    for a in actions(40, 12, seed=9):
+        outs = [step(e, td, a.clone()) for e, td in zip(envs, tds, strict=True)]
+        t, n = outs
+        for key in ("success", "collision", "timeout", "done", "terminated", "truncated"):
+            assert torch.equal(t[key], n[key]), key
+        for name in rewards.NOMINAL_TERMS:
+            torch.testing.assert_close(n["reward_terms", name], t["reward_terms", name], atol=2e-5, rtol=1e-5)
+        for key in ("odom", "local_goal", "final_goal", "prev_command", "clearance"):
+            torch.testing.assert_close(n[key], t[key], atol=2e-5, rtol=1e-5, msg=key)
+        seen |= torch.stack([t["success"].any(), t["collision"].any(), t["timeout"].any()])
+        tds = []
+        for e, o in zip(envs, outs, strict=True):
+            o["_reset"] = o["done"]
+            tds.append(e.reset(o) if o["done"].any() else o)
+    assert seen.all(), seen  # every termination kind went through both paths
 
 
 def test_out_of_range_action_is_clipped():

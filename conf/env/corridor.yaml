@@ -8,6 +8,7 @@ collision_distance: 0.19
 max_steps: 600
 world_file: null
 backend: auto
+world_pool: 64
 robot:
   radius: 0.089
   v_max: 0.22

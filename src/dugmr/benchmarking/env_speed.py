@@ -62,13 +62,16 @@ def measure_dugmr(
     base = env.base_env if hasattr(env, "base_env") else env
     td = env.reset()
     segs = float(base.world_state()["seg_mask"].sum(-1).float().mean())
+    # Uniform random actions drawn the way the VMAS peer draws them (torch.rand): env.rand_action goes through
+    # the spec's TensorDict construction, harness cost that no collector with a policy pays.
+    gen = torch.Generator().manual_seed(seed)
     for _ in range(warmup):
-        td = env.rand_action(td)
+        td["action"] = torch.rand(num_envs, 2, generator=gen) * 2 - 1
         _, td = env.step_and_maybe_reset(td)
     resets = 0
     t0 = time.perf_counter()
     for _ in range(steps):
-        td = env.rand_action(td)
+        td["action"] = torch.rand(num_envs, 2, generator=gen) * 2 - 1
         out, td = env.step_and_maybe_reset(td)
         resets += int(out["next", "done"].sum())
     elapsed = time.perf_counter() - t0

@@ -286,6 +286,10 @@ class EnvConfig:
     # Compiled CPU kernels (ray casting, planner, pedestrian-wall forces): "auto" = numba on CPU when
     # installed; "torch" = the pure-torch reference (any device).
     backend: Literal["auto", "torch", "numba"] = "auto"
+    # Procedural worlds (and their planner tables) are sampled this many at a time and handed out as episodes
+    # start: one world at a time costs ~9 ms of fixed overhead, 64 at once ~2 ms each. 1 = sample on demand.
+    # Fixed-task worlds (benchmark YAML with a task id) are always built on demand.
+    world_pool: int = 64
     robot: RobotConfig = field(default_factory=RobotConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
     pedestrians: PedestrianConfig = field(default_factory=PedestrianConfig)
@@ -304,6 +308,8 @@ class EnvConfig:
             raise ConfigError(f"env.max_steps={self.max_steps} is outside the allowed range [1, 10000000]")
         if self.backend not in ("auto", "torch", "numba"):
             raise ConfigError(f"env.backend={self.backend!r} must be one of auto, torch, numba")
+        if not 1 <= self.world_pool <= 4096:
+            raise ConfigError(f"env.world_pool={self.world_pool} is outside the allowed range [1, 4096]")
         self.robot.validate()
         self.lidar.validate()
         self.pedestrians.validate(self.dt)

@@ -28,9 +28,9 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from dugmr import rewards
-from dugmr.sim import geometry
+from dugmr.sim import geometry, kernels
 from dugmr.sim.config import EnvConfig
-from dugmr.sim.pedestrians import step_pedestrians
+from dugmr.sim.pedestrians import ped_params, step_pedestrians
 from dugmr.sim.planner import Planner
 from dugmr.sim.robot import action_to_command, integrate, rate_limit
 from dugmr.sim.worlds import make_generator
@@ -69,6 +69,11 @@ class NavEnv(EnvBase):
         self.generator = make_generator(self.cfg)
         self.planner = Planner(self.cfg.planner, device=self.device, backend=self.cfg.backend)
         self._rng = torch.Generator()
+        backend = self.cfg.backend
+        self._use_numba = backend == "numba" or (backend == "auto" and self.device.type == "cpu" and kernels.AVAILABLE)
+        if self._use_numba:
+            self._robot_params = kernels.robot_step_params(self.cfg)
+            self._ped_params = ped_params(self.cfg.pedestrians)
         self._beam_rel = torch.arange(self.cfg.lidar.num_beams, device=self.device) * (
             2 * torch.pi / self.cfg.lidar.num_beams
         )
@@ -120,6 +125,7 @@ class NavEnv(EnvBase):
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
         self._rng.manual_seed(int(seed))
+        self._pool: dict[str, torch.Tensor] = {}  # worlds sampled under the old seed must not leak past it
 
     # --- reset --------------------------------------------------------------------------------------
 
@@ -153,9 +159,7 @@ class NavEnv(EnvBase):
 
     def _new_episodes(self, k: int, task_id: torch.Tensor | None) -> dict[str, torch.Tensor]:
         """World tensors and initial dynamic state for ``k`` new episodes."""
-        world = self.generator.sample(k, self._rng, task_id=task_id)
-        s = {key: world.get(key).to(self.device) for key in world.keys()}
-        s.update(self.planner.build(s))
+        s = self._worlds(k, task_id)
         p = s["ped_mask"].shape[1]
         s["pose"] = s["start"].clone()
         s["command"] = torch.zeros(k, 2, device=self.device)
@@ -177,12 +181,33 @@ class NavEnv(EnvBase):
             s["r_" + name] = torch.zeros(k, device=self.device)
         return s
 
+    def _build_worlds(self, k: int, task_id: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        world = self.generator.sample(k, self._rng, task_id=task_id)
+        s = {key: world.get(key).to(self.device) for key in world.keys()}
+        s.update(self.planner.build(s))
+        return s
+
+    def _worlds(self, k: int, task_id: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """``k`` worlds with their planner tables: a task's world on demand; procedural ones from the pool,
+        refilled ``env.world_pool`` (or ``k``, if more) at a time (see :class:`EnvConfig`)."""
+        if task_id is not None or self.generator.num_tasks > 0 or self.cfg.world_pool <= 1:
+            return self._build_worlds(k, task_id)
+        left = next(iter(self._pool.values())).shape[0] if self._pool else 0
+        if left < k:
+            fresh = self._build_worlds(max(k - left, self.cfg.world_pool), None)
+            self._pool = {key: torch.cat([self._pool[key], v]) if left else v for key, v in fresh.items()}
+        out = {key: v[:k] for key, v in self._pool.items()}
+        self._pool = {key: v[k:] for key, v in self._pool.items()}
+        return out
+
     # --- step ---------------------------------------------------------------------------------------
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s, cfg = self._state, self.cfg
         dt = cfg.dt
         action = tensordict.get("action").to(self.device)
+        if self._use_numba:
+            return self._step_fused(action)
         requested = action_to_command(action, cfg.robot)
         previous = s["command"]
         command = rate_limit(requested, previous, cfg.robot, dt)
@@ -214,6 +239,25 @@ class NavEnv(EnvBase):
         s["clearance"] = clearance
         s["success"], s["collision"], s["timeout"] = reached, collided, timed_out
         s["local_goal_w"] = self.planner.local_goal(xy, s)
+        self._observe(None)
+        return self._output(reset=False)
+
+    def _step_fused(self, action: torch.Tensor) -> TensorDictBase:
+        """``_step`` with the robot part in one compiled kernel (:func:`dugmr.sim.kernels.robot_step`): the
+        same quantities as the torch code above, which is its reference (tests/test_env.py)."""
+        s, cfg = self._state, self.cfg
+        robot_xy = s["pose"][:, :2]
+        new_peds = kernels.ped_step(s, robot_xy, cfg.robot.radius, self._ped_params, cfg.dt)
+        s.update(new_peds)
+        out = kernels.robot_step(s, action, self._robot_params)
+        if out is None:
+            action_to_command(action, cfg.robot)  # raises the error that names the environments
+            raise AssertionError("unreachable")  # pragma: no cover
+        s["command"], s["pose"], s["steps"] = out["command"], out["pose"], out["steps"]
+        s["clearance"], s["local_goal_w"] = out["clearance"], out["local_goal_w"]
+        s["success"], s["collision"], s["timeout"] = out["flags"].unbind(0)
+        for name, term in zip(rewards.NOMINAL_TERMS, out["terms"].unbind(0), strict=True):
+            s["r_" + name] = term
         self._observe(None)
         return self._output(reset=False)
 
@@ -254,9 +298,13 @@ class NavEnv(EnvBase):
             backend=self.cfg.backend,
         ).to(self.device)
         k = ranges.shape[0]
-        noise = torch.randn(k, lid.num_beams, generator=self._rng).to(self.device) * sel(s["noise_std"])[:, None]
-        drop = torch.rand(k, lid.num_beams, generator=self._rng).to(self.device) < sel(s["dropout"])[:, None]
-        noisy = ranges + noise
+        noise = torch.randn(k, lid.num_beams, generator=self._rng).to(self.device)
+        uniform = torch.rand(k, lid.num_beams, generator=self._rng).to(self.device)
+        std, dropout = sel(s["noise_std"]), sel(s["dropout"])
+        if self._use_numba and ranges.dtype == torch.float32:  # the same arithmetic, fused in one pass
+            return kernels.scan_noise(ranges, noise, uniform, std, dropout, lid.range_min, lid.range_max)
+        noisy = ranges + noise * std[:, None]
+        drop = uniform < dropout[:, None]
         invalid = drop | ~torch.isfinite(ranges) | (noisy < lid.range_min) | (noisy > lid.range_max)
         return torch.where(invalid, torch.full_like(noisy, float("inf")), noisy)
 

@@ -16,7 +16,9 @@ Tensors are shared with numpy without copies.
 
 from __future__ import annotations
 
+import functools
 import math
+from typing import Any
 
 import numpy as np
 import torch
@@ -28,6 +30,8 @@ try:  # numba is a declared dependency, but the torch path must keep working wit
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
+
+_FORCE_CUTOFF = 20.0  # obstacle forces below exp(-20) of A_w are not evaluated (see _ped_step_kernel)
 
 if AVAILABLE:
 
@@ -41,125 +45,203 @@ if AVAILABLE:
         u = min(1.0, max(0.0, ((px - ax) * ex + (py - ay) * ey) / max(ex * ex + ey * ey, 1e-9)))
         return px - ax - u * ex, py - ay - u * ey
 
-    @njit(parallel=True, cache=True)
-    def _raycast_kernel(ox, oy, heading, num_beams, seg, seg_mask, circ, circ_mask, max_range, out):  # pragma: no cover
-        n_env = ox.shape[0]
+    @njit(cache=True)
+    def _raycast_env(
+        b, ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range, out
+    ):  # pragma: no cover
+        # cos_rel / sin_rel: the beams' angles relative to the heading (a table: the trigonometry of 360
+        # beams per environment was half of this kernel's time).
+        num_beams = cos_rel.shape[0]
         dth = 2.0 * math.pi / num_beams
-        for b in prange(n_env):
-            ch = math.cos(heading[b])
-            sh = math.sin(heading[b])
-            dxs = np.empty(num_beams)
-            dys = np.empty(num_beams)
-            for i in range(num_beams):
-                ci = math.cos(i * dth)
-                si = math.sin(i * dth)
-                dxs[i] = ci * ch - si * sh
-                dys[i] = si * ch + ci * sh
-                out[b, i] = math.inf
-            for s in range(seg.shape[1]):
-                if not seg_mask[b, s]:
+        ch = math.cos(heading[b])
+        sh = math.sin(heading[b])
+        dxs = np.empty(num_beams)
+        dys = np.empty(num_beams)
+        best = np.empty(num_beams)
+        for i in range(num_beams):
+            dxs[i] = cos_rel[i] * ch - sin_rel[i] * sh
+            dys[i] = sin_rel[i] * ch + cos_rel[i] * sh
+            best[i] = math.inf
+        for s in range(seg.shape[1]):
+            if not seg_mask[b, s]:
+                continue
+            x1 = seg[b, s, 0] - ox[b]
+            y1 = seg[b, s, 1] - oy[b]
+            x2 = seg[b, s, 2] - ox[b]
+            y2 = seg[b, s, 3] - oy[b]
+            ex = x2 - x1
+            ey = y2 - y1
+            len2 = ex * ex + ey * ey
+            u0 = 0.0
+            if len2 > 0:
+                u0 = min(1.0, max(0.0, -(x1 * ex + y1 * ey) / len2))
+            px = x1 + u0 * ex
+            py = y1 + u0 * ey
+            if px * px + py * py > max_range * max_range:
+                continue
+            a1 = math.atan2(y1, x1) - heading[b]
+            a2 = math.atan2(y2, x2) - heading[b]
+            span = (a2 - a1 + math.pi) % (2.0 * math.pi) - math.pi
+            lo = a1
+            if span < 0:
+                lo = a2
+                span = -span
+            i0 = int(math.floor(lo / dth)) - 1
+            n = int(math.ceil(span / dth)) + 3
+            if n > num_beams:
+                n = num_beams
+            i0 = i0 % num_beams
+            tn = x1 * ey - y1 * ex  # t * denom, the same for every beam
+            for k in range(n):
+                i = i0 + k
+                if i >= num_beams:
+                    i -= num_beams
+                dx = dxs[i]
+                dy = dys[i]
+                denom = dx * ey - dy * ex
+                if abs(denom) <= 1e-9:
                     continue
-                x1 = seg[b, s, 0] - ox[b]
-                y1 = seg[b, s, 1] - oy[b]
-                x2 = seg[b, s, 2] - ox[b]
-                y2 = seg[b, s, 3] - oy[b]
-                ex = x2 - x1
-                ey = y2 - y1
-                len2 = ex * ex + ey * ey
-                u0 = 0.0
-                if len2 > 0:
-                    u0 = min(1.0, max(0.0, -(x1 * ex + y1 * ey) / len2))
-                px = x1 + u0 * ex
-                py = y1 + u0 * ey
-                if px * px + py * py > max_range * max_range:
+                t = tn / denom
+                if t < 0.0 or t >= best[i]:
                     continue
-                a1 = math.atan2(y1, x1) - heading[b]
-                a2 = math.atan2(y2, x2) - heading[b]
-                span = (a2 - a1 + math.pi) % (2.0 * math.pi) - math.pi
-                lo = a1
-                if span < 0:
-                    lo = a2
-                    span = -span
-                i0 = int(math.floor(lo / dth)) - 1
-                n = int(math.ceil(span / dth)) + 3
-                if n > num_beams:
-                    n = num_beams
-                for k in range(n):
-                    i = (i0 + k) % num_beams
-                    dx = dxs[i]
-                    dy = dys[i]
-                    denom = dx * ey - dy * ex
-                    if abs(denom) <= 1e-9:
-                        continue
-                    t = (x1 * ey - y1 * ex) / denom
-                    u = (x1 * dy - y1 * dx) / denom
-                    if t >= 0.0 and u >= 0.0 and u <= 1.0 and t < out[b, i]:
-                        out[b, i] = t
-            for c in range(circ.shape[1]):
-                if not circ_mask[b, c]:
+                u = (x1 * dy - y1 * dx) / denom
+                if u >= 0.0 and u <= 1.0:
+                    best[i] = t
+        for c in range(circ.shape[1]):
+            if not circ_mask[b, c]:
+                continue
+            cx = circ[b, c, 0] - ox[b]
+            cy = circ[b, c, 1] - oy[b]
+            r = circ[b, c, 2]
+            d2 = cx * cx + cy * cy
+            d = math.sqrt(d2)
+            if d - r > max_range:
+                continue
+            cc = d2 - r * r
+            if cc <= 0.0:
+                for i in range(num_beams):
+                    best[i] = 0.0
+                continue
+            half = math.asin(min(1.0, r / d))
+            lo = math.atan2(cy, cx) - heading[b] - half
+            i0 = (int(math.floor(lo / dth)) - 1) % num_beams
+            n = int(math.ceil(2.0 * half / dth)) + 3
+            if n > num_beams:
+                n = num_beams
+            for k in range(n):
+                i = i0 + k
+                if i >= num_beams:
+                    i -= num_beams
+                bb = -(dxs[i] * cx + dys[i] * cy)
+                disc = bb * bb - cc
+                if disc < 0.0:
                     continue
-                cx = circ[b, c, 0] - ox[b]
-                cy = circ[b, c, 1] - oy[b]
-                r = circ[b, c, 2]
-                d2 = cx * cx + cy * cy
-                d = math.sqrt(d2)
-                if d - r > max_range:
-                    continue
-                cc = d2 - r * r
-                if cc <= 0.0:
-                    for i in range(num_beams):
-                        out[b, i] = 0.0
-                    continue
-                half = math.asin(min(1.0, r / d))
-                lo = math.atan2(cy, cx) - heading[b] - half
-                i0 = int(math.floor(lo / dth)) - 1
-                n = int(math.ceil(2.0 * half / dth)) + 3
-                if n > num_beams:
-                    n = num_beams
-                for k in range(n):
-                    i = (i0 + k) % num_beams
-                    bb = -(dxs[i] * cx + dys[i] * cy)
-                    disc = bb * bb - cc
-                    if disc < 0.0:
-                        continue
-                    sq = math.sqrt(disc)
-                    t = -bb - sq
-                    if -bb + sq >= 0.0 and t < out[b, i]:
-                        out[b, i] = max(t, 0.0)
-            for i in range(num_beams):
-                if out[b, i] > max_range:
-                    out[b, i] = math.inf
+                sq = math.sqrt(disc)
+                t = -bb - sq
+                if -bb + sq >= 0.0 and t < best[i]:
+                    best[i] = max(t, 0.0)
+        for i in range(num_beams):
+            out[b, i] = best[i] if best[i] <= max_range else math.inf
+
+    @njit(parallel=True, cache=True)
+    def _raycast_kernel(
+        ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range, out
+    ):  # pragma: no cover
+        for b in prange(ox.shape[0]):
+            _raycast_env(b, ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range, out)
+
+    # With one numba thread the parallel build is slower than a plain loop (its launch cost): keep both.
+    @njit(cache=True)
+    def _raycast_serial(
+        ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range, out
+    ):  # pragma: no cover
+        for b in range(ox.shape[0]):
+            _raycast_env(b, ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range, out)
+
+    @njit(cache=True)  # serial: a parallel launch costs more than this whole pass
+    def _scan_noise_kernel(ranges, noise, uniform, noise_std, dropout, range_min, range_max):  # pragma: no cover
+        """In place: r + std * noise, inf where dropped (uniform < dropout), no return, or out of range."""
+        for b in range(ranges.shape[0]):
+            sd = noise_std[b]
+            p = dropout[b]
+            for i in range(ranges.shape[1]):
+                r = ranges[b, i]
+                v = r + noise[b, i] * sd
+                if uniform[b, i] < p or not math.isfinite(r) or v < range_min or v > range_max:
+                    ranges[b, i] = math.inf
+                else:
+                    ranges[b, i] = v
 
     @njit(parallel=True, cache=True)
     def _cell_cost_kernel(
         origin, rows, cols, res, seg, seg_mask, circ, circ_mask, blocked, extra, scale, blocked_cost, out
     ):  # pragma: no cover
+        # Tiles of 8 x 8 cells: a primitive whose distance from the tile centre, less the tile's half
+        # diagonal, exceeds the smallest (distance + half diagonal) cannot be the nearest to any cell of the
+        # tile (distances to a segment or circle are 1-Lipschitz), so each cell tests only the few left.
+        # The minimum is taken over the same values as a full scan: the result is unchanged.
+        tile = 8
         n_env = origin.shape[0]
+        n_seg, n_circ = seg.shape[1], circ.shape[1]
         for b in prange(n_env):
-            for r in range(rows):
-                py = origin[b, 1] + (r + 0.5) * res
-                for c in range(cols):
-                    px = origin[b, 0] + (c + 0.5) * res
-                    best = math.inf
-                    for s in range(seg.shape[1]):
+            cand_s = np.empty(n_seg, dtype=np.int64)
+            cand_c = np.empty(n_circ, dtype=np.int64)
+            d_s = np.empty(n_seg)
+            d_c = np.empty(n_circ)
+            for r0 in range(0, rows, tile):
+                r1 = min(r0 + tile, rows)
+                for c0 in range(0, cols, tile):
+                    c1 = min(c0 + tile, cols)
+                    mx = origin[b, 0] + 0.5 * (c0 + c1) * res
+                    my = origin[b, 1] + 0.5 * (r0 + r1) * res
+                    h = 0.5 * res * math.sqrt((c1 - c0 - 1) ** 2 + (r1 - r0 - 1) ** 2) + 1e-6
+                    ub = math.inf
+                    for s in range(n_seg):
                         if not seg_mask[b, s]:
+                            d_s[s] = math.inf
                             continue
-                        dx, dy = _seg_offset(px, py, seg, b, s)
-                        d = math.sqrt(dx * dx + dy * dy)
-                        if d < best:
-                            best = d
-                    for k in range(circ.shape[1]):
+                        dx, dy = _seg_offset(mx, my, seg, b, s)
+                        d_s[s] = math.sqrt(dx * dx + dy * dy)
+                        ub = min(ub, d_s[s] + h)
+                    for k in range(n_circ):
                         if not circ_mask[b, k]:
+                            d_c[k] = math.inf
                             continue
-                        dx = px - circ[b, k, 0]
-                        dy = py - circ[b, k, 1]
-                        d = math.sqrt(dx * dx + dy * dy) - circ[b, k, 2]
-                        if d < best:
-                            best = d
-                    if best < blocked:
-                        out[b, r, c] = blocked_cost
-                    else:
-                        out[b, r, c] = 1.0 + extra * math.exp(-(best - blocked) / scale)
+                        dx = mx - circ[b, k, 0]
+                        dy = my - circ[b, k, 1]
+                        d_c[k] = math.sqrt(dx * dx + dy * dy) - circ[b, k, 2]
+                        ub = min(ub, d_c[k] + h)
+                    ns = 0
+                    for s in range(n_seg):
+                        if d_s[s] - h <= ub:
+                            cand_s[ns] = s
+                            ns += 1
+                    nc = 0
+                    for k in range(n_circ):
+                        if d_c[k] - h <= ub:
+                            cand_c[nc] = k
+                            nc += 1
+                    for r in range(r0, r1):
+                        py = origin[b, 1] + (r + 0.5) * res
+                        for c in range(c0, c1):
+                            px = origin[b, 0] + (c + 0.5) * res
+                            best = math.inf
+                            for j in range(ns):
+                                dx, dy = _seg_offset(px, py, seg, b, cand_s[j])
+                                d = math.sqrt(dx * dx + dy * dy)
+                                if d < best:
+                                    best = d
+                            for j in range(nc):
+                                k = cand_c[j]
+                                dx = px - circ[b, k, 0]
+                                dy = py - circ[b, k, 1]
+                                d = math.sqrt(dx * dx + dy * dy) - circ[b, k, 2]
+                                if d < best:
+                                    best = d
+                            if best < blocked:
+                                out[b, r, c] = blocked_cost
+                            else:
+                                out[b, r, c] = 1.0 + extra * math.exp(-(best - blocked) / scale)
 
     @njit(cache=True, inline="always")
     def _push_out_one(px, py, r, b, seg, seg_mask, circ, circ_mask, passes):  # pragma: no cover
@@ -170,8 +252,9 @@ if AVAILABLE:
                 if not seg_mask[b, s]:
                     continue
                 dx, dy = _seg_offset(px, py, seg, b, s)
-                d = math.sqrt(dx * dx + dy * dy)
-                if d < r:
+                d2 = dx * dx + dy * dy
+                if d2 < r * r:
+                    d = math.sqrt(d2)
                     f = (r - d) / max(d, 1e-6)
                     sx += f * dx
                     sy += f * dy
@@ -203,6 +286,54 @@ if AVAILABLE:
                 )
                 out[b, i, 0] = px
                 out[b, i, 1] = py
+
+    @njit(cache=True, inline="always")
+    def _push_out_near(ox, oy, px, py, r, b, s_ax, s_ay, s_ex, s_ey, s_inv, seg_d2, circ, circ_d):  # pragma: no cover
+        """:func:`_push_out_one` (2 passes) for a body that moved from (ox, oy) to (px, py).
+
+        ``seg_d2`` / ``circ_d`` are squared segment distances / circle-centre distances at (ox, oy) (``inf``
+        for padding). Distance to a segment or point is 1-Lipschitz, so a primitive farther than
+        ``r + |p - o|`` from the old position cannot touch the body: it is skipped without changing the result.
+        """
+        for _ in range(2):
+            mx = px - ox
+            my = py - oy
+            lim = r + math.sqrt(mx * mx + my * my)
+            lim2 = lim * lim
+            sx = 0.0
+            sy = 0.0
+            for s in range(seg_d2.shape[0]):
+                if seg_d2[s] > lim2:
+                    continue
+                u = min(1.0, max(0.0, ((px - s_ax[s]) * s_ex[s] + (py - s_ay[s]) * s_ey[s]) * s_inv[s]))
+                dx = px - s_ax[s] - u * s_ex[s]
+                dy = py - s_ay[s] - u * s_ey[s]
+                d2 = dx * dx + dy * dy
+                if d2 < r * r:
+                    d = math.sqrt(d2)
+                    f = (r - d) / max(d, 1e-6)
+                    sx += f * dx
+                    sy += f * dy
+            px += sx
+            py += sy
+            mx = px - ox
+            my = py - oy
+            moved = math.sqrt(mx * mx + my * my)
+            sx = 0.0
+            sy = 0.0
+            for k in range(circ_d.shape[0]):
+                if circ_d[k] - moved > r + circ[b, k, 2]:  # inf for padding circles
+                    continue
+                dx = px - circ[b, k, 0]
+                dy = py - circ[b, k, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < r + circ[b, k, 2]:
+                    f = (r + circ[b, k, 2] - d) / max(d, 1e-6)
+                    sx += f * dx
+                    sy += f * dy
+            px += sx
+            py += sy
+        return px, py
 
     @njit(cache=True)
     def _dijkstra_one(cost, gr, gc, out):  # pragma: no cover
@@ -314,6 +445,141 @@ if AVAILABLE:
                     j = nxt[j]
                 lookahead[b, i] = j
 
+    @njit(cache=True)  # serial: 64 robots take microseconds, less than a parallel launch
+    def _robot_step_kernel(
+        action,
+        previous,
+        pose,
+        steps,
+        local_goal,
+        goal,
+        clearance_before,
+        seg,
+        seg_mask,
+        circ,
+        circ_mask,
+        ped_pos,
+        ped_radius,
+        ped_mask,
+        origin,
+        lookahead,
+        prm,
+        o_command,
+        o_pose,
+        o_steps,
+        o_clearance,
+        o_flags,
+        o_terms,
+        o_local_goal,
+    ):  # pragma: no cover
+        # prm: see robot_step. Returns the number of environments with a non-finite action (nothing written).
+        v_max, w_max, acc_v, acc_w, dt, rad = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+        col_d, goal_tol, max_steps = prm[6], prm[7], prm[8]
+        res = np.float32(prm[27])
+        rows, cols = int(prm[28]), int(prm[29])
+        n_env = action.shape[0]
+        bad = 0
+        for b in range(n_env):
+            if not (math.isfinite(action[b, 0]) and math.isfinite(action[b, 1])):
+                bad += 1
+        if bad:
+            return bad
+        for b in range(n_env):
+            # robot.action_to_command, robot.rate_limit (commands kept in float32, as stored)
+            a_v = min(1.0, max(-1.0, action[b, 0]))
+            a_w = min(1.0, max(-1.0, action[b, 1]))
+            pv = previous[b, 0]
+            pw = previous[b, 1]
+            v = np.float32(pv + min(acc_v * dt, max(-acc_v * dt, v_max * (a_v + 1.0) / 2.0 - pv)))
+            w = np.float32(pw + min(acc_w * dt, max(-acc_w * dt, w_max * a_w - pw)))
+            o_command[b, 0] = v
+            o_command[b, 1] = w
+            # robot.integrate: exact arc, straight-line limit for |w| < 1e-6, yaw wrapped to [-pi, pi)
+            x = pose[b, 0]
+            y = pose[b, 1]
+            yaw = pose[b, 2]
+            yaw_new = yaw + w * dt
+            if abs(w) < np.float32(1e-6):
+                xn = x + v * dt * math.cos(yaw)
+                yn = y + v * dt * math.sin(yaw)
+            else:
+                xn = x + v / w * (math.sin(yaw_new) - math.sin(yaw))
+                yn = y - v / w * (math.cos(yaw_new) - math.cos(yaw))
+            yw = (yaw_new + math.pi) % (2.0 * math.pi) - math.pi
+            if yw >= math.pi:
+                yw -= 2.0 * math.pi
+            o_pose[b, 0] = xn
+            o_pose[b, 1] = yn
+            o_pose[b, 2] = yw
+            xn = o_pose[b, 0]  # continue from the stored float32 pose, as the torch path does
+            yn = o_pose[b, 1]
+            st = steps[b] + 1
+            o_steps[b] = st
+            # NavEnv._clearance: nearest segment, static circle or pedestrian surface, minus the radius
+            best = math.inf
+            for k in range(seg.shape[1]):
+                if not seg_mask[b, k]:
+                    continue
+                dx, dy = _seg_offset(xn, yn, seg, b, k)
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < best:
+                    best = d
+            for k in range(circ.shape[1]):
+                if circ_mask[b, k]:
+                    dx = xn - circ[b, k, 0]
+                    dy = yn - circ[b, k, 1]
+                    best = min(best, math.sqrt(dx * dx + dy * dy) - circ[b, k, 2])
+            for k in range(ped_pos.shape[1]):
+                if ped_mask[b, k]:
+                    dx = ped_pos[b, k, 0] - xn
+                    dy = ped_pos[b, k, 1] - yn
+                    best = min(best, math.sqrt(dx * dx + dy * dy) - ped_radius[b, k])
+            c_after = np.float32(best - rad)
+            o_clearance[b] = c_after
+            # terminations (NavEnv._step)
+            # thresholds compared in float32, as torch compares a float32 tensor with a Python float
+            collided = np.float32(c_after + np.float32(rad)) <= np.float32(col_d)
+            gx = xn - goal[b, 0]
+            gy = yn - goal[b, 1]
+            reached = np.float32(math.sqrt(gx * gx + gy * gy)) <= np.float32(goal_tol) and not collided
+            timed_out = st >= max_steps and not collided and not reached
+            o_flags[0, b] = reached
+            o_flags[1, b] = collided
+            o_flags[2, b] = timed_out
+            # rewards.progress ... rewards.regularization, in NOMINAL_TERMS order
+            lx = local_goal[b, 0]
+            ly = local_goal[b, 1]
+            d_before = math.sqrt((x - lx) ** 2 + (y - ly) ** 2)
+            d_after = math.sqrt((xn - lx) ** 2 + (yn - ly) ** 2)
+            o_terms[0, b] = prm[9] * (d_before - d_after)
+            o_terms[1, b] = prm[10] if reached else 0.0
+            o_terms[2, b] = prm[11] if collided else 0.0
+            o_terms[3, b] = prm[12] if timed_out else 0.0
+            o_terms[4, b] = prm[13] * min(1.0, max(0.0, (prm[14] - c_after) / (prm[14] - prm[15])))
+            dec = max(clearance_before[b] - c_after, 0.0)
+            o_terms[5, b] = prm[16] * min(1.0, max(0.0, dec / (prm[17] * dt)))
+            o_terms[6, b] = (
+                prm[18]
+                + prm[19] * max(abs(w) - prm[20], 0.0)
+                + (prm[21] if v <= np.float32(prm[22]) else 0.0)
+                + prm[23] * abs(v - pv) / (prm[24] * dt)
+                + prm[25] * abs(w - pw) / (prm[26] * dt)
+            )
+            # Planner.local_goal at the new position (cell arithmetic in float32, as in torch)
+            c = min(max(int(math.floor(np.float32(np.float32(xn) - origin[b, 0]) / res)), 0), cols - 1)
+            r = min(max(int(math.floor(np.float32(np.float32(yn) - origin[b, 1]) / res)), 0), rows - 1)
+            gc = min(max(int(math.floor(np.float32(goal[b, 0] - origin[b, 0]) / res)), 0), cols - 1)
+            gr = min(max(int(math.floor(np.float32(goal[b, 1] - origin[b, 1]) / res)), 0), rows - 1)
+            flat = r * cols + c
+            target = lookahead[b, flat]
+            if target == gr * cols + gc or flat == gr * cols + gc:
+                o_local_goal[b, 0] = goal[b, 0]
+                o_local_goal[b, 1] = goal[b, 1]
+            else:
+                o_local_goal[b, 0] = origin[b, 0] + (np.float32(target % cols) + np.float32(0.5)) * res
+                o_local_goal[b, 1] = origin[b, 1] + (np.float32(target // cols) + np.float32(0.5)) * res
+        return 0
+
     @njit(cache=True, inline="always")
     def _slide(nx, ny, ex, ey, sl):  # pragma: no cover
         """n + slide * max(0, -e.n) * side * t (see pedestrians.static_force_torch)."""
@@ -323,7 +589,7 @@ if AVAILABLE:
         into = max(0.0, -(ex * nx + ey * ny))
         return nx + sl * into * side * tx, ny + sl * into * side * ty
 
-    @njit(parallel=True, cache=True)
+    @njit(cache=True)  # serial: faster than a parallel launch at training batch sizes (scripts/bench_env.py)
     def _ped_step_kernel(
         pos,
         vel,
@@ -354,7 +620,23 @@ if AVAILABLE:
         tau, a_p, b_p, lam, a_r = prm[0], prm[1], prm[2], prm[3], prm[4]
         a_w, b_w, cap_f, tol, ev, sl, b_r = prm[5], prm[6], prm[7], prm[8], prm[9], prm[10], prm[11]
         n_env, n_ped = pos.shape[0], pos.shape[1]
-        for b in prange(n_env):
+        n_seg, n_circ = seg.shape[1], circ.shape[1]
+        for b in range(n_env):
+            # Per-env segment tables (origin, edge, 1 / |edge|^2: one division per segment, not per query)
+            # and each pedestrian's squared distances before its move, which bound the wall projection.
+            s_ax = np.empty(n_seg)
+            s_ay = np.empty(n_seg)
+            s_ex = np.empty(n_seg)
+            s_ey = np.empty(n_seg)
+            s_inv = np.empty(n_seg)
+            for k in range(n_seg):
+                s_ax[k] = seg[b, k, 0]
+                s_ay[k] = seg[b, k, 1]
+                s_ex[k] = seg[b, k, 2] - s_ax[k]
+                s_ey[k] = seg[b, k, 3] - s_ay[k]
+                s_inv[k] = 1.0 / max(s_ex[k] * s_ex[k] + s_ey[k] * s_ey[k], 1e-9)
+            seg_d2 = np.empty(n_seg)
+            circ_d = np.empty(n_circ)
             for i in range(n_ped):
                 px = pos[b, i, 0]
                 py = pos[b, i, 1]
@@ -424,21 +706,35 @@ if AVAILABLE:
                     m = a_r * math.exp((r_i + robot_radius - d) / b_r) * wgt
                     ax += m * (nx - ev * ny)
                     ay += m * (ny + ev * nx)
-                for k in range(seg.shape[1]):
+                # Obstacle terms below exp(-_FORCE_CUTOFF) of A_w (3 m from a wall at B_w = 0.15 m) are
+                # skipped: below float32 resolution of the velocity, and most of this kernel's exp() calls.
+                reach = r_i + _FORCE_CUTOFF * b_w
+                for k in range(n_seg):
                     if not seg_mask[b, k]:
+                        seg_d2[k] = math.inf
                         continue
-                    dx, dy = _seg_offset(px, py, seg, b, k)
-                    d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
+                    u = min(1.0, max(0.0, ((px - s_ax[k]) * s_ex[k] + (py - s_ay[k]) * s_ey[k]) * s_inv[k]))
+                    dx = px - s_ax[k] - u * s_ex[k]
+                    dy = py - s_ay[k] - u * s_ey[k]
+                    d2 = dx * dx + dy * dy
+                    seg_d2[k] = d2
+                    if d2 > reach * reach:
+                        continue
+                    d = max(math.sqrt(d2), 1e-6)
                     m = a_w * math.exp((r_i - d) / b_w)
                     fx, fy = _slide(dx / d, dy / d, ex, ey, sl)
                     ax += m * fx
                     ay += m * fy
-                for k in range(circ.shape[1]):
+                for k in range(n_circ):
                     if not circ_mask[b, k]:
+                        circ_d[k] = math.inf
                         continue
                     dx = px - circ[b, k, 0]
                     dy = py - circ[b, k, 1]
                     d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
+                    circ_d[k] = d
+                    if d - circ[b, k, 2] > reach:
+                        continue
                     m = a_w * math.exp((r_i - (d - circ[b, k, 2])) / b_w)
                     fx, fy = _slide(dx / d, dy / d, ex, ey, sl)
                     ax += m * fx
@@ -451,7 +747,9 @@ if AVAILABLE:
                     vx *= cap / max(sp, 1e-6)
                     vy *= cap / max(sp, 1e-6)
                 # Hard wall constraint, then the velocity actually realised.
-                nx_, ny_ = _push_out_one(px + dt * vx, py + dt * vy, r_i, b, seg, seg_mask, circ, circ_mask, 2)
+                nx_, ny_ = _push_out_near(
+                    px, py, px + dt * vx, py + dt * vy, r_i, b, s_ax, s_ay, s_ex, s_ey, s_inv, seg_d2, circ, circ_d
+                )
                 o_pos[b, i, 0] = nx_
                 o_pos[b, i, 1] = ny_
                 o_vel[b, i, 0] = (nx_ - px) / dt
@@ -475,11 +773,14 @@ def raycast(
     dtype = origin.dtype
     o = origin.detach().contiguous().numpy()
     out = np.empty((o.shape[0], num_beams), dtype=np.float64 if dtype == torch.float64 else np.float32)
-    _raycast_kernel(
+    cos_rel, sin_rel = _beam_table(num_beams)
+    kernel = _raycast_kernel if numba.get_num_threads() > 1 and o.shape[0] > 1 else _raycast_serial
+    kernel(
         np.ascontiguousarray(o[:, 0]),
         np.ascontiguousarray(o[:, 1]),
         heading.detach().contiguous().numpy(),
-        num_beams,
+        cos_rel,
+        sin_rel,
         segments.detach().contiguous().numpy(),
         seg_mask.contiguous().numpy(),
         circles.detach().contiguous().numpy(),
@@ -488,6 +789,29 @@ def raycast(
         out,
     )
     return torch.from_numpy(out)
+
+
+@functools.lru_cache(maxsize=8)
+def _beam_table(num_beams: int) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of beam i's angle 2 pi i / num_beams relative to the heading (float64)."""
+    rel = np.arange(num_beams) * (2.0 * math.pi / num_beams)
+    return np.cos(rel), np.sin(rel)
+
+
+def scan_noise(
+    ranges: torch.Tensor,
+    noise: torch.Tensor,
+    uniform: torch.Tensor,
+    noise_std: torch.Tensor,
+    dropout: torch.Tensor,
+    range_min: float,
+    range_max: float,
+) -> torch.Tensor:
+    """Noisy scan in place of ``ranges`` [B, R] (float32 CPU): see ``NavEnv._scan`` for the torch reference."""
+    _scan_noise_kernel(
+        _np(ranges), _np(noise), _np(uniform), _np(noise_std), _np(dropout), float(range_min), float(range_max)
+    )
+    return ranges
 
 
 def set_threads(n: int) -> None:
@@ -560,7 +884,7 @@ def plan(cost: torch.Tensor, goal_rc: torch.Tensor, hops: int) -> tuple[torch.Te
 
 
 def ped_step(
-    state: dict[str, torch.Tensor], robot_xy: torch.Tensor, robot_radius: float, prm: list[float], dt: float
+    state: dict[str, torch.Tensor], robot_xy: torch.Tensor, robot_radius: float, prm: Any, dt: float
 ) -> dict[str, torch.Tensor]:
     """Fused social-force step including the wall projection; new pos, vel, wp, dir, timer tensors."""
     if len(prm) != 12:  # numba does not bounds-check: a short parameter list would read garbage
@@ -589,7 +913,7 @@ def ped_step(
         _np(state["circ_mask"]),
         _np(robot_xy),
         robot_radius,
-        np.asarray(prm, dtype=np.float64),
+        np.asarray(prm, dtype=np.float64),  # no copy when already a float64 array
         dt,
         o_pos,
         o_vel,
@@ -604,3 +928,54 @@ def ped_step(
         "ped_dir": torch.from_numpy(o_dir),
         "ped_timer": torch.from_numpy(o_timer),
     }
+
+
+def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.ndarray) -> dict[str, torch.Tensor] | None:
+    """Fused robot step on CPU float32 state: command, pose, clearance, terminations, the seven nominal reward
+    terms and the new local goal, computed as in ``NavEnv._step`` (the torch reference). ``prm`` from
+    :func:`robot_step_params`. Returns None when an action is not finite (nothing is written)."""
+    b = action.shape[0]
+    out = {
+        "command": np.empty((b, 2), dtype=np.float32),
+        "pose": np.empty((b, 3), dtype=np.float32),
+        "steps": np.empty(b, dtype=np.int64),
+        "clearance": np.empty(b, dtype=np.float32),
+        "flags": np.empty((3, b), dtype=np.bool_),
+        "terms": np.empty((7, b), dtype=np.float32),
+        "local_goal_w": np.empty((b, 2), dtype=np.float32),
+    }
+    bad = _robot_step_kernel(
+        _np(action.float()),
+        _np(state["command"]),
+        _np(state["pose"]),
+        _np(state["steps"]),
+        _np(state["local_goal_w"]),
+        _np(state["goal"]),
+        _np(state["clearance"]),
+        _np(state["segments"]),
+        _np(state["seg_mask"]),
+        _np(state["circles"]),
+        _np(state["circ_mask"]),
+        _np(state["ped_pos"]),
+        _np(state["ped_radius"]),
+        _np(state["ped_mask"]),
+        _np(state["origin"]),
+        _np(state["plan_lookahead"]),
+        prm,
+        *out.values(),
+    )
+    if bad:
+        return None
+    return {key: torch.from_numpy(v) for key, v in out.items()}
+
+
+def robot_step_params(cfg: Any) -> np.ndarray:
+    """The constants of :func:`robot_step` from an ``EnvConfig`` (robot, terminations, reward, planner)."""
+    r, rw, pl = cfg.robot, cfg.reward, cfg.planner
+    return np.asarray(
+        [r.v_max, r.w_max, r.acc_v, r.acc_w, cfg.dt, r.radius, cfg.collision_distance, cfg.goal_tolerance]
+        + [cfg.max_steps, rw.progress, rw.goal, rw.collision, rw.timeout, rw.near, rw.near_range, rw.near_anchor]
+        + [rw.close, rw.close_speed, rw.reg_const, rw.reg_turn, rw.reg_turn_free, rw.reg_slow, rw.reg_slow_speed]
+        + [rw.reg_dv, rw.reg_dv_scale, rw.reg_dw, rw.reg_dw_scale, pl.resolution, pl.size[0], pl.size[1]],
+        dtype=np.float64,
+    )

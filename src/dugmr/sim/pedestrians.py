@@ -18,6 +18,7 @@ in narrow corridors (both parties turn the same way relative to each other, so t
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from dugmr.sim import kernels
@@ -34,6 +35,27 @@ def _anisotropy(heading: torch.Tensor, towards: torch.Tensor, lam: float) -> tor
 def _evade(n: torch.Tensor, k: float) -> torch.Tensor:
     """``n + k R90 n``: repulsion turned sideways so that two bodies meeting head-on step apart laterally."""
     return torch.stack([n[..., 0] - k * n[..., 1], n[..., 1] + k * n[..., 0]], dim=-1)
+
+
+def ped_params(cfg: PedestrianConfig) -> np.ndarray:
+    """The social-force constants in the order :func:`dugmr.sim.kernels.ped_step` reads them."""
+    return np.asarray(
+        [
+            cfg.tau,
+            cfg.agent_strength,
+            cfg.agent_range,
+            cfg.anisotropy,
+            cfg.robot_strength,
+            cfg.wall_strength,
+            cfg.wall_range,
+            cfg.max_speed_factor,
+            cfg.waypoint_tolerance,
+            cfg.evasion,
+            cfg.slide,
+            cfg.robot_range,
+        ],
+        dtype=np.float64,
+    )
 
 
 def step_pedestrians(
@@ -58,21 +80,7 @@ def step_pedestrians(
     use_numba = backend == "numba" or (backend == "auto" and pos.device.type == "cpu" and kernels.AVAILABLE)
     geo = (state["segments"], state["seg_mask"], state["circles"], state["circ_mask"])
     if use_numba:  # the fused kernel computes exactly the torch code below
-        prm = [
-            cfg.tau,
-            cfg.agent_strength,
-            cfg.agent_range,
-            cfg.anisotropy,
-            cfg.robot_strength,
-            cfg.wall_strength,
-            cfg.wall_range,
-            cfg.max_speed_factor,
-            cfg.waypoint_tolerance,
-            cfg.evasion,
-            cfg.slide,
-            cfg.robot_range,
-        ]
-        state.update(kernels.ped_step(state, robot_xy, robot_radius, prm, dt))
+        state.update(kernels.ped_step(state, robot_xy, robot_radius, ped_params(cfg), dt))
         return
     radius = state["ped_radius"]
     route = state["ped_route"]  # [B, P, W, 2]

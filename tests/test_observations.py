@@ -293,3 +293,23 @@ def test_scan_maps_kernel_equals_torch_reference(seed):
     scan[:, ::7] = torch.rand(8, 52, generator=g) * 0.3  # endpoints under and next to the robot
     for a, b in zip(sg.maps(scan, "numba"), sg.maps_torch(scan), strict=True):
         assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("name", sorted(OBSERVATIONS))
+def test_compiled_and_torch_paths_give_the_same_observation(name):
+    """Each transform's CPU path (numba kernels writing into one grid) against its torch path, on the scans
+    and tracks of a short simulated rollout with pedestrians."""
+    env = dugmr.make_env(num_envs=4, seed=3, tracks=True)
+    td = env.reset()
+    g = torch.Generator().manual_seed(0)
+    fast = OBSERVATIONS[name](ObservationConfig(name=name, backend="numba"))
+    ref = OBSERVATIONS[name](ObservationConfig(name=name, backend="torch"))
+    tracked = 0
+    for _ in range(40):
+        td["action"] = torch.rand(4, 2, generator=g) * 2 - 1
+        td = env.step(td)["next"]
+        tracked += int(td["tracks", "valid"].sum())
+        a, b = fast.compute(td), ref.compute(td)
+        assert a.dtype == b.dtype == torch.float16 and a.shape == b.shape
+        torch.testing.assert_close(a.float(), b.float(), atol=2e-3, rtol=0)  # float16 rounding of D_t
+    assert tracked > 0

@@ -66,6 +66,11 @@ class ObservationTransform(Transform):
             raise ValueError(f"scan has {scan.shape[-1]} beams; expected {self.num_beams} (lidar.num_beams)")
         return torch.where(torch.isnan(scan), torch.full_like(scan, float("inf")), scan)
 
+    def new_grid(self, td: TensorDictBase) -> torch.Tensor:
+        """An uninitialised float32 grid [B, channels, N, N] for ``compute`` to fill (cast to float16 after)."""
+        n = self.cfg.grid.size
+        return torch.empty(td.batch_size[0], self.channels, n, n, device=td.device or "cpu")
+
     def _array_spec(self, batch: Sequence[int], device: torch.device | None) -> Bounded:
         n = self.cfg.grid.size
         return Bounded(low=self.low, high=1.0, shape=(*batch, self.channels, n, n), dtype=GRID_DTYPE, device=device)

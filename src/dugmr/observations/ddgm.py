@@ -26,14 +26,17 @@ class DDGM(ObservationTransform):
     channels = 2
     needs_tracks = True
 
-    def dynamic_map(self, td: TensorDictBase) -> torch.Tensor:
+    def dynamic_map(self, td: TensorDictBase, out: torch.Tensor) -> None:
+        """C_t = max(S_t, D_t) into channel 1 of ``out`` (which holds S_t there)."""
         mu, _, _ = rollout(td.get(("tracks", "mean")).float(), self.cfg.prediction)
-        return rasterize_centres(mu, td.get(("tracks", "valid")), self.cfg.grid)
+        d = rasterize_centres(mu, td.get(("tracks", "valid")), self.cfg.grid)
+        out[:, 1] = torch.maximum(out[:, 1], d.to(out.device))
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
-        c = torch.maximum(s, self.dynamic_map(td).to(s.device))
-        return torch.stack([u, c], dim=1).to(GRID_DTYPE)
+        grid = self.new_grid(td)
+        self.scan_grid.to(grid.device).maps(self.check_scan(td.get("scan")), self.cfg.backend, out=grid)
+        self.dynamic_map(td, grid)
+        return grid.to(GRID_DTYPE)
 
 
 class DDGMFI(DDGM):
@@ -41,7 +44,7 @@ class DDGMFI(DDGM):
 
     name = "ddgm_fi"
 
-    def dynamic_map(self, td: TensorDictBase) -> torch.Tensor:
+    def dynamic_map(self, td: TensorDictBase, out: torch.Tensor) -> None:
         p = self.cfg.prediction
         g = fixed_inflation(td.get(("tracks", "mean")).float(), td.get(("tracks", "valid")), p)
-        return rasterize(g, self.cfg.grid, p.chi2_max, self.cfg.backend)
+        rasterize(g, self.cfg.grid, p.chi2_max, self.cfg.backend, out=out, channel=1)

@@ -21,13 +21,14 @@ class DUGM(ObservationTransform):
     channels = 2
     needs_tracks = True
 
-    def dynamic_map(self, td: TensorDictBase) -> torch.Tensor:
-        """D_t [B, N, N] float32."""
+    def dynamic_map(self, td: TensorDictBase, out: torch.Tensor | None = None) -> torch.Tensor:
+        """D_t [B, N, N] float32; with ``out`` (a grid holding S_t in channel 1), C_t = max(S_t, D_t) there."""
         mean, cov, valid = td.get(("tracks", "mean")), td.get(("tracks", "cov")), td.get(("tracks", "valid"))
-        d = dugm_map(mean, cov, valid, self.cfg.prediction, self.cfg.grid, self.cfg.backend)
+        d = dugm_map(mean, cov, valid, self.cfg.prediction, self.cfg.grid, self.cfg.backend, out=out, channel=1)
         return d.to(td.get("scan").device)
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
-        c = torch.maximum(s, self.dynamic_map(td))
-        return torch.stack([u, c], dim=1).to(GRID_DTYPE)
+        grid = self.new_grid(td)
+        self.scan_grid.to(grid.device).maps(self.check_scan(td.get("scan")), self.cfg.backend, out=grid)
+        self.dynamic_map(td, out=grid)  # channel 1: S_t -> C_t = max(S_t, D_t) (Eq. dugm-visible-cost-main)
+        return grid.to(GRID_DTYPE)

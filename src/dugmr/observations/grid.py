@@ -29,7 +29,7 @@ import torch
 from dugmr.observations.config import GridConfig, ScalarConfig
 
 try:
-    from numba import njit, prange
+    from numba import njit
 
     NUMBA = True
 except ImportError:  # pragma: no cover
@@ -37,25 +37,41 @@ except ImportError:  # pragma: no cover
 
 if NUMBA:
 
-    @njit(parallel=True, cache=True)
-    def _maps_kernel(scan, beam, r_cell, half_diag, footprint, cos, sin, n, res, s_out, u_out):  # pragma: no cover
+    @njit(cache=True)  # serial: cheaper than waking numba's workers for a few microseconds per environment
+    def _maps_kernel(scan, cells, thresh, offsets, footprint_cells, cos, sin, n, res, out):  # pragma: no cover
+        # out [B, C >= 2, N*N]: U_t into channel 0, S_t into channel 1 (whole contiguous grid: channel views
+        # would compile to slower strided code). ``cells[offsets[i]:offsets[i + 1]]`` are the cells whose
+        # nearest beam is i, by distance; a valid beam frees a prefix of them (``thresh`` = distance + half a
+        # diagonal < range), so U_t costs the free cells, not a gather per cell (ScanGrid.maps_torch: the same).
         n_env, n_beam = scan.shape
         half = n / 2.0
-        for b in prange(n_env):
-            for k in range(n * n):
-                s_out[b, k] = 0.0
+        nn = n * n
+        for b in range(n_env):
+            u_out = out[b, 0]
+            s_out = out[b, 1]
+            for k in range(nn):
+                s_out[k] = 0.0
+                u_out[k] = 1.0
             for i in range(n_beam):
-                r = scan[b, i]
+                r = np.float64(scan[b, i])
+                if not math.isfinite(r):
+                    continue
+                for j in range(offsets[i], offsets[i + 1]):
+                    if not r > thresh[j]:
+                        break
+                    u_out[cells[j]] = 0.0
+            for j in range(footprint_cells.shape[0]):
+                u_out[footprint_cells[j]] = 0.0
+            for i in range(n_beam):  # endpoints: S_t, and never free
+                r = np.float64(scan[b, i])
                 if not math.isfinite(r):
                     continue
                 row = math.floor(half - r * cos[i] / res)
                 col = math.floor(half - r * sin[i] / res)
                 if row >= 0 and row < n and col >= 0 and col < n:
-                    s_out[b, int(row) * n + int(col)] = 1.0
-            for k in range(n * n):
-                r = scan[b, beam[k]]
-                free = (math.isfinite(r) and r > r_cell[k] + half_diag) or footprint[k]
-                u_out[b, k] = 0.0 if (free and s_out[b, k] < 0.5) else 1.0
+                    k = int(row) * n + int(col)
+                    s_out[k] = 1.0
+                    u_out[k] = 1.0
 
 
 def cell_centres(cfg: GridConfig, device: torch.device | str = "cpu") -> torch.Tensor:
@@ -91,6 +107,13 @@ class ScanGrid:
         self.footprint = self.r_cell <= robot_radius + self.half_diag
         angles = torch.arange(num_beams, dtype=torch.float64, device=device) * (2 * math.pi / num_beams)
         self.cos, self.sin = torch.cos(angles), torch.sin(angles)
+        # The kernel's tables: cells grouped by beam, nearest first, with their freeing thresholds.
+        beam, thresh = self.beam.cpu().numpy(), (self.r_cell + self.half_diag).cpu().numpy()
+        order = np.lexsort((thresh, beam))
+        self._k_cells = order.astype(np.int64)
+        self._k_thresh = thresh[order]
+        self._k_offsets = np.searchsorted(beam[order], np.arange(num_beams + 1)).astype(np.int64)
+        self._k_footprint = np.flatnonzero(self.footprint.cpu().numpy()).astype(np.int64)
 
     def to(self, device: torch.device | str) -> ScanGrid:
         for name in ("beam", "r_cell", "footprint", "cos", "sin"):
@@ -110,28 +133,44 @@ class ScanGrid:
         out.scatter_reduce_(1, flat, keep.float(), reduce="amax")  # dropped beams add 0 to cell 0: harmless
         return out.reshape(b, n, n)
 
-    def maps(self, scan: torch.Tensor, backend: str = "auto") -> tuple[torch.Tensor, torch.Tensor]:
-        """(S_t, U_t), each [B, N, N] float32 in {0, 1}; numba kernel on CPU, else :meth:`maps_torch`."""
+    def maps(
+        self, scan: torch.Tensor, backend: str = "auto", out: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(S_t, U_t), each [B, N, N] float32 in {0, 1}; numba kernel on CPU, else :meth:`maps_torch`.
+
+        ``out``: a float32 grid [B, C >= 2, N, N] to write U_t into channel 0 and S_t into channel 1 (the
+        layout of every grid observation); the returned maps are then views of it.
+        """
         use_numba = backend == "numba" or (backend == "auto" and NUMBA and scan.device.type == "cpu")
-        if not use_numba:
-            return self.maps_torch(scan)
         b, n = scan.shape[0], self.cfg.size
-        s_out = np.empty((b, n * n), dtype=np.float32)
-        u_out = np.empty((b, n * n), dtype=np.float32)
+        if out is not None and (
+            out.dtype != torch.float32 or out.dim() != 4 or out.shape[1] < 2 or tuple(out.shape[2:]) != (n, n)
+            or not out.is_contiguous()
+        ):
+            raise ValueError(
+                f"out must be a contiguous float32 grid [B, C >= 2, {n}, {n}]; got {out.dtype} {tuple(out.shape)}"
+            )
+        if not use_numba:
+            s, u = self.maps_torch(scan)
+            if out is None:
+                return s, u
+            out[:, 0], out[:, 1] = u, s
+            return out[:, 1], out[:, 0]
+        grid = np.empty((b, 2, n * n), dtype=np.float32) if out is None else out.reshape(b, -1, n * n).numpy()
         _maps_kernel(
-            scan.detach().to(torch.float64).contiguous().numpy(),
-            self.beam.numpy(),
-            self.r_cell.numpy(),
-            self.half_diag,
-            self.footprint.numpy(),
+            scan.detach().contiguous().numpy(),  # float32 widened per value in the kernel, as .double() would
+            self._k_cells,
+            self._k_thresh,
+            self._k_offsets,
+            self._k_footprint,
             self.cos.numpy(),
             self.sin.numpy(),
             n,
             self.cfg.resolution,
-            s_out,
-            u_out,
+            grid,
         )
-        return torch.from_numpy(s_out).reshape(b, n, n), torch.from_numpy(u_out).reshape(b, n, n)
+        t = torch.from_numpy(grid).reshape(b, -1, n, n)
+        return t[:, 1], t[:, 0]
 
     def maps_torch(self, scan: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Reference (S_t, U_t) in torch, any device."""

@@ -22,5 +22,6 @@ class OGM(ObservationTransform):
     channels = 2
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
-        return torch.stack([u, s], dim=1).to(GRID_DTYPE)
+        grid = self.new_grid(td)
+        self.scan_grid.to(grid.device).maps(self.check_scan(td.get("scan")), self.cfg.backend, out=grid)
+        return grid.to(GRID_DTYPE)

@@ -23,7 +23,8 @@ class OGMV2(ObservationTransform):
     needs_tracks = True
 
     def compute(self, td: TensorDictBase) -> torch.Tensor:
-        s, u = self.scan_grid.to(td.device or "cpu").maps(self.check_scan(td.get("scan")), self.cfg.backend)
+        grid = self.new_grid(td)
+        s, _ = self.scan_grid.to(grid.device).maps(self.check_scan(td.get("scan")), self.cfg.backend, out=grid)
         mean = td.get(("tracks", "mean"))
         valid = td.get(("tracks", "valid"))
         b, n = s.shape[0], self.cfg.grid.size
@@ -35,5 +36,6 @@ class OGMV2(ObservationTransform):
         vx = torch.zeros(b, n * n, device=s.device).scatter_add_(1, flat, vel[..., 0])
         vy = torch.zeros(b, n * n, device=s.device).scatter_add_(1, flat, vel[..., 1])
         denom = count.clamp(min=1.0)
-        v = torch.stack([vx / denom, vy / denom], dim=1).reshape(b, 2, n, n)
-        return torch.cat([torch.stack([u, s], dim=1), v], dim=1).to(GRID_DTYPE)
+        grid[:, 2] = (vx / denom).reshape(b, n, n)
+        grid[:, 3] = (vy / denom).reshape(b, n, n)
+        return grid.to(GRID_DTYPE)

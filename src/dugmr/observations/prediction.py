@@ -25,6 +25,7 @@ all-cells torch reference.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -35,7 +36,7 @@ from dugmr.observations.config import GridConfig, PredictionConfig
 from dugmr.observations.grid import cell_centres, point_to_cell
 
 try:
-    from numba import njit, prange
+    from numba import njit
 
     NUMBA = True
 except ImportError:  # pragma: no cover
@@ -140,51 +141,75 @@ def rasterize_dense(g: Gaussians, grid: GridConfig, chi2_max: float) -> torch.Te
 if NUMBA:
 
     @njit(cache=True, inline="always")
-    def _splat(best, mx, my, ex, ey, vp, vq, n, res, chi2):  # pragma: no cover
-        """Lower ``best`` (min delta^2 per cell) with one Gaussian, visiting only cells in its chi2 ellipse."""
+    def _splat(best, box, mx, my, ex, ey, vp, vq, n, res, chi2):  # pragma: no cover
+        """Lower ``best`` (min delta^2 per cell) with one Gaussian, visiting only cells in its chi2 ellipse;
+        ``box`` (row0, row1, col0, col1) grows to cover the cells visited."""
         half = n / 2.0
+        inv_res = 1.0 / res
         # Inverse covariance in (x, y): B diag(1/vp, 1/vq) B^T.
         ia = ex * ex / vp + ey * ey / vq
         ib = ex * ey * (1.0 / vp - 1.0 / vq)
         ic = ey * ey / vp + ex * ex / vq
+        inv_ic = 1.0 / ic
         # Rows whose centre line crosses the ellipse: |dx| <= sqrt(chi2 Sigma_xx).
         ext_x = math.sqrt(chi2 * (vp * ex * ex + vq * ey * ey))
-        r0 = max(0, int(math.floor(half - (mx + ext_x) / res)) - 1)
-        r1 = min(n - 1, int(math.floor(half - (mx - ext_x) / res)) + 1)
+        r0 = max(0, int(math.floor(half - (mx + ext_x) * inv_res)) - 1)
+        r1 = min(n - 1, int(math.floor(half - (mx - ext_x) * inv_res)) + 1)
+        ext_y = math.sqrt(chi2 * (vp * ey * ey + vq * ex * ex))  # the ellipse's column extent, for ``box``
+        if r0 <= r1:
+            box[0] = min(box[0], r0)
+            box[1] = max(box[1], r1)
+            box[2] = min(box[2], max(0, int(math.floor(half - 0.5 - (my + ext_y) * inv_res)) - 1))
+            box[3] = max(box[3], min(n - 1, int(math.ceil(half - 0.5 - (my - ext_y) * inv_res)) + 1))
         for r in range(r0, r1 + 1):
             gx = (half - 0.5 - r) * res - mx
             disc = ib * ib * gx * gx - ic * (ia * gx * gx - chi2)
             if disc < 0.0:
                 continue
             sq = math.sqrt(disc)
-            lo = (-ib * gx - sq) / ic  # dy interval inside the ellipse on this row
-            hi = (-ib * gx + sq) / ic
-            c0 = max(0, int(math.floor(half - 0.5 - (my + hi) / res)))
-            c1 = min(n - 1, int(math.ceil(half - 0.5 - (my + lo) / res)))
-            for c in range(c0, c1 + 1):
+            lo = (-ib * gx - sq) * inv_ic  # dy interval inside the ellipse on this row
+            hi = (-ib * gx + sq) * inv_ic
+            # one cell of margin each side: cells outside the ellipse have delta^2 > chi2 and are cut later
+            c0 = max(0, int(math.floor(half - 0.5 - (my + hi) * inv_res)) - 1)
+            c1 = min(n - 1, int(math.ceil(half - 0.5 - (my + lo) * inv_res)) + 1)
+            qa = ia * gx * gx
+            qb = 2.0 * ib * gx
+            for c in range(c0, c1 + 1):  # branch-free: the loop vectorises
                 gy = (half - 0.5 - c) * res - my
-                d2 = ia * gx * gx + 2.0 * ib * gx * gy + ic * gy * gy
-                if d2 < best[r, c]:
-                    best[r, c] = d2
+                best[r, c] = min(best[r, c], qa + gy * (qb + ic * gy))
 
     @njit(cache=True, inline="always")
-    def _finish(best, out, b, n, chi2):  # pragma: no cover
-        for r in range(n):
-            for c in range(n):
+    def _composite(best, box, out, b, ch, chi2):  # pragma: no cover
+        """``out[b, ch] = max(out[b, ch], exp(-delta^2 / 2))`` where ``delta^2 <= chi2`` inside ``box``; resets
+        ``best`` there to inf and ``box`` to empty. Called per track: the maximum over tracks is the same
+        in any grouping, and one track's box is much smaller than the union of an environment's."""
+        for r in range(box[0], box[1] + 1):
+            for c in range(box[2], box[3] + 1):
                 d2 = best[r, c]
-                out[b, r, c] = math.exp(-0.5 * d2) if d2 <= chi2 else 0.0
+                if d2 <= chi2:
+                    v = math.exp(-0.5 * d2)
+                    if v > out[b, ch, r, c]:
+                        out[b, ch, r, c] = v
+                best[r, c] = math.inf
+        box[0] = best.shape[0]
+        box[1] = -1
+        box[2] = best.shape[0]
+        box[3] = -1
 
-    @njit(parallel=True, cache=True)
-    def _raster_kernel(mu, e_par, var_par, var_perp, valid, n, res, chi2, out):  # pragma: no cover
+    @njit(cache=True)
+    def _raster_kernel(mu, e_par, var_par, var_perp, valid, n, res, chi2, out, ch):  # pragma: no cover
+        # Serial: per environment this is microseconds, less than waking numba's workers (docs/benchmarks.md).
         n_env, n_trk, n_t = mu.shape[0], mu.shape[1], mu.shape[2]
-        for b in prange(n_env):
-            best = np.full((n, n), np.inf)
+        best = np.full((n, n), np.inf)
+        box = np.array([n, -1, n, -1])
+        for b in range(n_env):
             for m in range(n_trk):
                 if not valid[b, m]:
                     continue
                 for t in range(n_t):
                     _splat(
                         best,
+                        box,
                         mu[b, m, t, 0],
                         mu[b, m, t, 1],
                         e_par[b, m, 0],
@@ -195,19 +220,22 @@ if NUMBA:
                         res,
                         chi2,
                     )
-            _finish(best, out, b, n, chi2)
+                _composite(best, box, out, b, ch, chi2)
 
-    @njit(parallel=True, cache=True)
-    def _dugm_kernel(mean, cov, valid, taus, prm, n, res, out):  # pragma: no cover
-        """predict() and rasterize() fused: the same equations, evaluated per track and tau in place."""
+    @njit(cache=True)
+    def _dugm_kernel(mean, cov, valid, taus, prm, n, res, out, ch):  # pragma: no cover
+        """predict() and rasterize() fused: the same equations, evaluated per track and tau in place;
+        composited into channel ``ch`` of ``out`` [B, C, N, N] by maximum (zeros: D_t alone; S_t: C_t)."""
         cap, iso_v, sig_a, eps, lmin, chi2 = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
         n_env, n_trk = mean.shape[0], mean.shape[1]
-        for b in prange(n_env):
-            best = np.full((n, n), np.inf)
+        best = np.full((n, n), np.inf)
+        box = np.array([n, -1, n, -1])
+        for b in range(n_env):
             for m in range(n_trk):
                 if not valid[b, m]:
                     continue
-                px, py, vx, vy = mean[b, m, 0], mean[b, m, 1], mean[b, m, 2], mean[b, m, 3]
+                px, py, vx, vy = np.float64(mean[b, m, 0]), np.float64(mean[b, m, 1]), mean[b, m, 2], mean[b, m, 3]
+                vx, vy = np.float64(vx), np.float64(vy)
                 sp = math.sqrt(vx * vx + vy * vy)
                 k = min(1.0, cap / max(sp, 1e-9))
                 if sp < iso_v:
@@ -223,42 +251,79 @@ if NUMBA:
                 t01 = a_p * ex * ey + a_q * qx * qy
                 t11 = a_p * ey * ey + a_q * qy * qy
                 c = cov[b, m]
+                c00, c01, c11 = np.float64(c[0, 0]), np.float64(c[0, 1]), np.float64(c[1, 1])
+                c02, c03, c12, c13 = np.float64(c[0, 2]), np.float64(c[0, 3]), np.float64(c[1, 2]), np.float64(c[1, 3])
+                c22, c23, c32, c33 = np.float64(c[2, 2]), np.float64(c[2, 3]), np.float64(c[3, 2]), np.float64(c[3, 3])
                 # P_pv T^T (T symmetric): rows x, y
-                pv00 = c[0, 2] * t00 + c[0, 3] * t01
-                pv01 = c[0, 2] * t01 + c[0, 3] * t11
-                pv10 = c[1, 2] * t00 + c[1, 3] * t01
-                pv11 = c[1, 2] * t01 + c[1, 3] * t11
+                pv00 = c02 * t00 + c03 * t01
+                pv01 = c02 * t01 + c03 * t11
+                pv10 = c12 * t00 + c13 * t01
+                pv11 = c12 * t01 + c13 * t11
                 # T P_vv T
-                w00 = t00 * c[2, 2] + t01 * c[3, 2]
-                w01 = t00 * c[2, 3] + t01 * c[3, 3]
-                w10 = t01 * c[2, 2] + t11 * c[3, 2]
-                w11 = t01 * c[2, 3] + t11 * c[3, 3]
+                w00 = t00 * c22 + t01 * c32
+                w01 = t00 * c23 + t01 * c33
+                w10 = t01 * c22 + t11 * c32
+                w11 = t01 * c23 + t11 * c33
                 vv00 = w00 * t00 + w01 * t01
                 vv01 = w00 * t01 + w01 * t11
                 vv11 = w10 * t01 + w11 * t11
                 for ti in range(taus.shape[0]):
                     tau = taus[ti]
-                    p00 = c[0, 0] + tau * 2.0 * pv00 + tau * tau * vv00
-                    p01 = c[0, 1] + tau * (pv01 + pv10) + tau * tau * vv01
-                    p11 = c[1, 1] + tau * 2.0 * pv11 + tau * tau * vv11
+                    p00 = c00 + tau * 2.0 * pv00 + tau * tau * vv00
+                    p01 = c01 + tau * (pv01 + pv10) + tau * tau * vv01
+                    p11 = c11 + tau * 2.0 * pv11 + tau * tau * vv11
                     acc = 0.25 * sig_a * sig_a * tau**4
                     vp = ex * ex * p00 + 2.0 * ex * ey * p01 + ey * ey * p11 + acc * sa_p * sa_p + eps
                     vq = qx * qx * p00 + 2.0 * qx * qy * p01 + qy * qy * p11 + acc * sa_q * sa_q + eps
                     vp = min(max(vp, lmin), lm_p)
                     vq = min(max(vq, lmin), lm_q)
-                    _splat(best, px + tau * k * vx, py + tau * k * vy, ex, ey, vp, vq, n, res, chi2)
-            _finish(best, out, b, n, chi2)
+                    _splat(best, box, px + tau * k * vx, py + tau * k * vy, ex, ey, vp, vq, n, res, chi2)
+                _composite(best, box, out, b, ch, chi2)
 
 
-def rasterize(g: Gaussians, grid: GridConfig, chi2_max: float, backend: str = "auto") -> torch.Tensor:
-    """D_t [B, N, N] float32 (see module docstring); numba windowed kernel on CPU, dense torch otherwise."""
+def _out_array(out: torch.Tensor | None, channel: int, b: int, n: int) -> np.ndarray:
+    """The contiguous float32 grid [B, C, N, N] whose ``channel`` is composited into (zeros [B, 1, N, N] when
+    ``out`` is None). Whole grids, not channel views, reach the kernels: strided views compile to slower code."""
+    t = torch.zeros(b, 1, n, n, dtype=torch.float32) if out is None else out
+    if (
+        t.dtype != torch.float32
+        or t.device.type != "cpu"
+        or t.dim() != 4
+        or (t.shape[0], t.shape[2], t.shape[3]) != (b, n, n)
+        or not 0 <= channel < t.shape[1]
+        or not t.is_contiguous()
+    ):
+        raise ValueError(
+            f"out must be a contiguous float32 CPU grid [{b}, C, {n}, {n}] with channel < C; "
+            f"got {t.dtype} {tuple(t.shape)}, channel {channel}"
+        )
+    return t.numpy()
+
+
+def rasterize(
+    g: Gaussians,
+    grid: GridConfig,
+    chi2_max: float,
+    backend: str = "auto",
+    out: torch.Tensor | None = None,
+    channel: int = 0,
+) -> torch.Tensor:
+    """D_t [B, N, N] float32 (see module docstring); numba windowed kernel on CPU, dense torch otherwise.
+
+    With ``out`` (a float32 grid [B, C, N, N]) channel ``channel`` becomes ``max(out[:, channel], D_t)`` in
+    place (e.g. C_t from S_t) and is returned.
+    """
     use_numba = backend == "numba" or (backend == "auto" and NUMBA and g.mu.device.type == "cpu")
     if not use_numba:
-        return rasterize_dense(g, grid, chi2_max).float()
+        d = rasterize_dense(g, grid, chi2_max).float()
+        if out is None:
+            return d
+        out[:, channel] = torch.maximum(out[:, channel], d.to(out.device))
+        return out[:, channel]
     if not NUMBA:
         raise RuntimeError("observation backend 'numba' requested but numba is not installed")
     b, n = g.mu.shape[0], grid.size
-    out = np.empty((b, n, n), dtype=np.float32)
+    res = _out_array(out, channel, b, n)
 
     def a(t: torch.Tensor) -> np.ndarray:
         return t.detach().to(torch.float64).contiguous().numpy()
@@ -272,9 +337,10 @@ def rasterize(g: Gaussians, grid: GridConfig, chi2_max: float, backend: str = "a
         n,
         float(grid.resolution),
         float(chi2_max),
-        out,
+        res,
+        channel,
     )
-    return torch.from_numpy(out)
+    return torch.from_numpy(res)[:, channel]
 
 
 def rasterize_centres(mu: torch.Tensor, valid: torch.Tensor, grid: GridConfig) -> torch.Tensor:
@@ -295,15 +361,48 @@ def dugm_map(
     cfg: PredictionConfig,
     grid: GridConfig,
     backend: str = "auto",
+    out: torch.Tensor | None = None,
+    channel: int = 0,
 ) -> torch.Tensor:
-    """D_t [B, N, N] float32 for DUGM: the fused numba kernel on CPU, else :func:`predict` + :func:`rasterize`."""
+    """D_t [B, N, N] float32 for DUGM: the fused numba kernel on CPU, else :func:`predict` + :func:`rasterize`.
+
+    With ``out`` (a float32 grid [B, C, N, N]) channel ``channel`` becomes ``max(out[:, channel], D_t)`` in
+    place: C_t from S_t (Eq. dugm-visible-cost-main).
+    """
     use_numba = backend == "numba" or (backend == "auto" and NUMBA and mean.device.type == "cpu")
     if not use_numba:
-        return rasterize(predict(mean, cov, valid, cfg), grid, cfg.chi2_max, "torch")
+        return rasterize(predict(mean, cov, valid, cfg), grid, cfg.chi2_max, "torch", out=out, channel=channel)
     if not NUMBA:
         raise RuntimeError("observation backend 'numba' requested but numba is not installed")
+    b, n = mean.shape[0], grid.size
+    res = _out_array(out, channel, b, n)
+
+    def a(t: torch.Tensor) -> np.ndarray:  # float32 or float64 as given: the kernel widens each value
+        t = t.detach()
+        return (t if t.dtype in (torch.float32, torch.float64) else t.double()).contiguous().numpy()
+
+    _dugm_kernel(
+        a(mean),
+        a(cov),
+        valid.contiguous().numpy(),
+        _taus(tuple(cfg.taus)),
+        _dugm_params(cfg),
+        n,
+        float(grid.resolution),
+        res,
+        channel,
+    )
+    return torch.from_numpy(res)[:, channel]
+
+
+@functools.lru_cache(maxsize=16)
+def _taus(taus: tuple[float, ...]) -> np.ndarray:
+    return np.asarray(taus, dtype=np.float64)
+
+
+def _dugm_params(cfg: PredictionConfig) -> np.ndarray:
     sa_i, sv_i, lm_i = cfg.isotropic
-    prm = np.array(
+    return np.array(
         [
             cfg.speed_cap,
             cfg.isotropic_speed,
@@ -323,16 +422,3 @@ def dugm_map(
         ],
         dtype=np.float64,
     )
-    b, n = mean.shape[0], grid.size
-    out = np.empty((b, n, n), dtype=np.float32)
-    _dugm_kernel(
-        mean.detach().to(torch.float64).contiguous().numpy(),
-        cov.detach().to(torch.float64).contiguous().numpy(),
-        valid.contiguous().numpy(),
-        np.asarray(cfg.taus, dtype=np.float64),
-        prm,
-        n,
-        float(grid.resolution),
-        out,
-    )
-    return torch.from_numpy(out)

@@ -164,13 +164,14 @@ if AVAILABLE:
             ix = np.int64(wx * inv_res + _CELL_OFFSET) & (g - 1)
             iy = np.int64(wy * inv_res + _CELL_OFFSET) & (g - 1)
             cell = iy * g + ix
-            cm = smap[cell]  # (first of the run, last, last while proven)
-            if now - cm[1] > gap_steps:
-                cm[0] = now
-            cm[1] = now
-            if now - cm[0] >= persist_steps:
-                cm[2] = now
-            flag[j] = now - cm[2] <= keep_steps
+            # smap[cell] = (first of the run, last, last while proven); indexed, not sliced (a view per beam
+            # cost more than the rest of the stamp)
+            if now - smap[cell, 1] > gap_steps:
+                smap[cell, 0] = now
+            smap[cell, 1] = now
+            if now - smap[cell, 0] >= persist_steps:
+                smap[cell, 2] = now
+            flag[j] = now - smap[cell, 2] <= keep_steps
             if lastv < 0:
                 j_first = j
             elif _starts(j, lastv, j - lastv, rng, px, py, factors, max_gap, sigma_r, min_break):

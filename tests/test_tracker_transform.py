@@ -155,3 +155,33 @@ def test_wrong_scan_length_in_a_tensordict():
     tracker = Tracker()
     with pytest.raises(ValueError, match="360"):
         tracker(TensorDict({"scan": torch.ones(2, 180), "odom": torch.zeros(2, 5)}, batch_size=[2]))
+
+
+@pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
+def test_parallel_chunks_equal_one_serial_pass():
+    """With several numba threads the batch is split into interleaved slices (dugmr._numba.run_chunked):
+    the same tracks as one serial pass, bit for bit, on a rollout with partial steps."""
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has a single thread here")
+    env = make_env(num_envs=8, seed=11)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(2)
+    par, ser = TrackerCore(), TrackerCore()
+    threads = numba.get_num_threads()
+    try:
+        for t in range(40):
+            td["action"] = torch.rand(8, 2, generator=gen) * 2 - 1
+            td = env.step(td)["next"]
+            active = None if t % 5 else torch.rand(8, generator=gen) < 0.5
+            numba.set_num_threads(2)
+            a = par.step(td["scan"], td["odom"], active)
+            numba.set_num_threads(1)
+            b = ser.step(td["scan"], td["odom"], active)
+            numba.set_num_threads(threads)
+            for k in OUTPUT_KEYS:
+                assert torch.equal(a[k], b[k]), (t, k)
+    finally:
+        numba.set_num_threads(threads)
+    assert bool(par.state.alive.any())

@@ -130,13 +130,30 @@ def run_isolated(kind: str, **kwargs: Any) -> dict[str, Any]:
 def machine() -> dict[str, Any]:
     import os
 
+    layer = None
+    try:  # the threading layer numba picks (dugmr._numba sets the priority); started by one tiny launch
+        import numba
+
+        from dugmr.sim import kernels
+
+        kernels.raycast(torch.zeros(2, 2), torch.zeros(2), 8, *_empty_scene(), 1.0)
+        layer = numba.threading_layer()
+    except (ImportError, ValueError):
+        pass
     return {
+        "numba_threading_layer": layer,
+        "numba_threads": numba.get_num_threads() if layer else None,
         "python": platform.python_version(),
         "torch": torch.__version__,
         "cpu": platform.processor() or platform.machine(),
         "cores": os.cpu_count(),
         "date": time.strftime("%Y-%m-%d"),
     }
+
+
+def _empty_scene() -> tuple[torch.Tensor, ...]:
+    no = torch.zeros(2, 1, dtype=torch.bool)
+    return torch.zeros(2, 1, 4), no, torch.zeros(2, 1, 3), no
 
 
 def table(rows: list[dict[str, Any]]) -> str:

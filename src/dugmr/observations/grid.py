@@ -26,10 +26,11 @@ import math
 import numpy as np
 import torch
 
+from dugmr._numba import run_chunked
 from dugmr.observations.config import GridConfig, ScalarConfig
 
 try:
-    from numba import njit
+    from numba import njit, prange
 
     NUMBA = True
 except ImportError:  # pragma: no cover
@@ -37,8 +38,10 @@ except ImportError:  # pragma: no cover
 
 if NUMBA:
 
-    @njit(cache=True)  # serial: cheaper than waking numba's workers for a few microseconds per environment
-    def _maps_kernel(scan, cells, thresh, offsets, footprint_cells, cos, sin, n, res, out):  # pragma: no cover
+    @njit(cache=True)
+    def _maps_kernel(
+        first, stride, scan, cells, thresh, offsets, footprint_cells, cos, sin, n, res, out
+    ):  # pragma: no cover
         # out [B, C >= 2, N*N]: U_t into channel 0, S_t into channel 1 (whole contiguous grid: channel views
         # would compile to slower strided code). ``cells[offsets[i]:offsets[i + 1]]`` are the cells whose
         # nearest beam is i, by distance; a valid beam frees a prefix of them (``thresh`` = distance + half a
@@ -46,7 +49,7 @@ if NUMBA:
         n_env, n_beam = scan.shape
         half = n / 2.0
         nn = n * n
-        for b in range(n_env):
+        for b in range(first, n_env, stride):  # environments first, first + stride, ... (run_chunked)
             u_out = out[b, 0]
             s_out = out[b, 1]
             for k in range(nn):
@@ -72,6 +75,16 @@ if NUMBA:
                     k = int(row) * n + int(col)
                     s_out[k] = 1.0
                     u_out[k] = 1.0
+
+
+if NUMBA:
+
+    @njit(parallel=True, cache=True)
+    def _maps_parallel(
+        chunks, scan, cells, thresh, offsets, footprint_cells, cos, sin, n, res, out
+    ):  # pragma: no cover
+        for t in prange(chunks):
+            _maps_kernel(t, chunks, scan, cells, thresh, offsets, footprint_cells, cos, sin, n, res, out)
 
 
 def cell_centres(cfg: GridConfig, device: torch.device | str = "cpu") -> torch.Tensor:
@@ -144,7 +157,10 @@ class ScanGrid:
         use_numba = backend == "numba" or (backend == "auto" and NUMBA and scan.device.type == "cpu")
         b, n = scan.shape[0], self.cfg.size
         if out is not None and (
-            out.dtype != torch.float32 or out.dim() != 4 or out.shape[1] < 2 or tuple(out.shape[2:]) != (n, n)
+            out.dtype != torch.float32
+            or out.dim() != 4
+            or out.shape[1] < 2
+            or tuple(out.shape[2:]) != (n, n)
             or not out.is_contiguous()
         ):
             raise ValueError(
@@ -157,7 +173,10 @@ class ScanGrid:
             out[:, 0], out[:, 1] = u, s
             return out[:, 1], out[:, 0]
         grid = np.empty((b, 2, n * n), dtype=np.float32) if out is None else out.reshape(b, -1, n * n).numpy()
-        _maps_kernel(
+        run_chunked(
+            _maps_kernel,
+            _maps_parallel,
+            b,
             scan.detach().contiguous().numpy(),  # float32 widened per value in the kernel, as .double() would
             self._k_cells,
             self._k_thresh,

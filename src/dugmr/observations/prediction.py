@@ -32,11 +32,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dugmr._numba import run_chunked
 from dugmr.observations.config import GridConfig, PredictionConfig
 from dugmr.observations.grid import cell_centres, point_to_cell
 
 try:
-    from numba import njit
+    from numba import njit, prange
 
     NUMBA = True
 except ImportError:  # pragma: no cover
@@ -197,12 +198,12 @@ if NUMBA:
         box[3] = -1
 
     @njit(cache=True)
-    def _raster_kernel(mu, e_par, var_par, var_perp, valid, n, res, chi2, out, ch):  # pragma: no cover
-        # Serial: per environment this is microseconds, less than waking numba's workers (docs/benchmarks.md).
+    def _raster_kernel(first, stride, mu, e_par, var_par, var_perp, valid, n, res, chi2, out, ch):  # pragma: no cover
+        """Environments ``first, first + stride, ...`` (see :func:`dugmr._numba.run_chunked`)."""
         n_env, n_trk, n_t = mu.shape[0], mu.shape[1], mu.shape[2]
         best = np.full((n, n), np.inf)
         box = np.array([n, -1, n, -1])
-        for b in range(n_env):
+        for b in range(first, n_env, stride):
             for m in range(n_trk):
                 if not valid[b, m]:
                     continue
@@ -223,14 +224,15 @@ if NUMBA:
                 _composite(best, box, out, b, ch, chi2)
 
     @njit(cache=True)
-    def _dugm_kernel(mean, cov, valid, taus, prm, n, res, out, ch):  # pragma: no cover
+    def _dugm_kernel(first, stride, mean, cov, valid, taus, prm, n, res, out, ch):  # pragma: no cover
         """predict() and rasterize() fused: the same equations, evaluated per track and tau in place;
-        composited into channel ``ch`` of ``out`` [B, C, N, N] by maximum (zeros: D_t alone; S_t: C_t)."""
+        composited into channel ``ch`` of ``out`` [B, C, N, N] by maximum (zeros: D_t alone; S_t: C_t).
+        Environments ``first, first + stride, ...`` (see :func:`dugmr._numba.run_chunked`)."""
         cap, iso_v, sig_a, eps, lmin, chi2 = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
         n_env, n_trk = mean.shape[0], mean.shape[1]
         best = np.full((n, n), np.inf)
         box = np.array([n, -1, n, -1])
-        for b in range(n_env):
+        for b in range(first, n_env, stride):
             for m in range(n_trk):
                 if not valid[b, m]:
                     continue
@@ -281,6 +283,19 @@ if NUMBA:
                 _composite(best, box, out, b, ch, chi2)
 
 
+if NUMBA:
+
+    @njit(parallel=True, cache=True)
+    def _raster_parallel(chunks, mu, e_par, var_par, var_perp, valid, n, res, chi2, out, ch):  # pragma: no cover
+        for t in prange(chunks):
+            _raster_kernel(t, chunks, mu, e_par, var_par, var_perp, valid, n, res, chi2, out, ch)
+
+    @njit(parallel=True, cache=True)
+    def _dugm_parallel(chunks, mean, cov, valid, taus, prm, n, res, out, ch):  # pragma: no cover
+        for t in prange(chunks):
+            _dugm_kernel(t, chunks, mean, cov, valid, taus, prm, n, res, out, ch)
+
+
 def _out_array(out: torch.Tensor | None, channel: int, b: int, n: int) -> np.ndarray:
     """The contiguous float32 grid [B, C, N, N] whose ``channel`` is composited into (zeros [B, 1, N, N] when
     ``out`` is None). Whole grids, not channel views, reach the kernels: strided views compile to slower code."""
@@ -328,7 +343,10 @@ def rasterize(
     def a(t: torch.Tensor) -> np.ndarray:
         return t.detach().to(torch.float64).contiguous().numpy()
 
-    _raster_kernel(
+    run_chunked(
+        _raster_kernel,
+        _raster_parallel,
+        b,
         a(g.mu),
         a(g.e_par),
         a(g.var_par),
@@ -381,7 +399,10 @@ def dugm_map(
         t = t.detach()
         return (t if t.dtype in (torch.float32, torch.float64) else t.double()).contiguous().numpy()
 
-    _dugm_kernel(
+    run_chunked(
+        _dugm_kernel,
+        _dugm_parallel,
+        b,
         a(mean),
         a(cov),
         valid.contiguous().numpy(),

@@ -7,8 +7,8 @@ against them on simulator rollouts); the torch functions stay the definition and
 The batched torch step costs a few hundred small tensor ops (~3 ms at B=16 on one core); here one
 environment is a few microseconds, which is what keeps the tracker under 0.5 ms per batched step at B=64.
 
-The kernel is serial: an environment is too little work to pay for a parallel launch, and a parallel numba
-region would compete with torch for the same OpenMP pool (see ``docs/tracking.md``).
+The kernel steps a strided slice of the batch; with more than one numba thread, ``_step_parallel`` runs one
+slice per thread (numba's OpenMP launch costs microseconds, see ``dugmr._numba``).
 
 The state arrays (numpy views of :class:`~dugmr.perception.tracking.TrackState`) are updated in place.
 """
@@ -21,12 +21,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from dugmr._numba import run_chunked
+
 if TYPE_CHECKING:
     from dugmr.perception.config import TrackerConfig
     from dugmr.perception.tracking import Model, TrackState
 
 try:  # numba is a declared dependency, but the torch path must keep working without it.
-    from numba import njit
+    from numba import njit, prange
 
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
@@ -595,6 +597,26 @@ if AVAILABLE:
                 o_hits[b, i] = hits[b, i]
 
 
+    @njit(parallel=True, cache=True)
+    def _step_parallel(  # pragma: no cover
+        n_chunks,
+        scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+        smap, c_x, c_y, c_rng, c_frac, c_valid,
+        o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
+    ):
+        """``_step_kernel`` over ``n_chunks`` interleaved slices of the batch, one per thread (environments
+        are independent; each chunk has its own scratch buffers)."""
+        for t in prange(n_chunks):
+            _step_kernel(
+                t, n_chunks,
+                scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+                smap, c_x, c_y, c_rng, c_frac, c_valid,
+                o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
+            )
+
+
 if AVAILABLE:
 
     @njit(cache=True)
@@ -711,7 +733,7 @@ def step(
         scan_np, cos, sin, factors, pose, act, fmat, qmat, fp, ip, *arrays[5:],
         c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid, *out.values(),
     )
-    _step_kernel(0, 1, *args)
+    run_chunked(_step_kernel, _step_parallel, b, *args)
     return {k: torch.from_numpy(a) for k, a in out.items()}, (c_xyr, c_valid)
 
 

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from dugmr._numba import parallel_chunks
+
 try:  # numba is a declared dependency, but the torch path must keep working without it.
     import numba
     from numba import njit, prange
@@ -774,7 +776,7 @@ def raycast(
     o = origin.detach().contiguous().numpy()
     out = np.empty((o.shape[0], num_beams), dtype=np.float64 if dtype == torch.float64 else np.float32)
     cos_rel, sin_rel = _beam_table(num_beams)
-    kernel = _raycast_kernel if numba.get_num_threads() > 1 and o.shape[0] > 1 else _raycast_serial
+    kernel = _raycast_kernel if parallel_chunks(o.shape[0]) else _raycast_serial
     kernel(
         np.ascontiguousarray(o[:, 0]),
         np.ascontiguousarray(o[:, 1]),

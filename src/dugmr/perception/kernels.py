@@ -137,28 +137,26 @@ if AVAILABLE:
             c_y[k] = 0.0
             c_rng[k] = math.inf
             c_frac[k] = 0.0
-        # One pass: returns, static map, and cluster starts. A valid beam starts a cluster unless it is linked
+        # Returns, then static map and cluster starts. A valid beam starts a cluster unless it is linked
         # to its predecessor (the previous valid beam); the first valid beam's predecessor is the last one
         # (the scan is a ring) and is settled after the loop.
         j_first = -1
         lastv = -1
         n_start = 0
-        for j in range(r):
-            start[j] = False
+        for j in range(r):  # returns: branch-free, so this loop vectorises
             v = np.float64(scan[j])
             ok = v > 0.0 and v <= range_max  # False for NaN and inf as well
             valid[j] = ok
-            if not ok:
-                rng[j] = 0.0
-                px[j] = 0.0
-                py[j] = 0.0
-                flag[j] = False
+            start[j] = False
+            flag[j] = False
+            rng[j] = v if ok else 0.0
+            px[j] = v * cos[j] if ok else 0.0
+            py[j] = v * sin[j] if ok else 0.0
+        for j in range(r):
+            if not valid[j]:
                 continue
-            qx = v * cos[j]
-            qy = v * sin[j]
-            rng[j] = v
-            px[j] = qx
-            py[j] = qy
+            qx = px[j]
+            qy = py[j]
             # Static map (tracking.update_static_map): the return stamps its cell.
             wx = ox + cyaw * qx - syaw * qy
             wy = oy + syaw * qx + cyaw * qy
@@ -557,15 +555,10 @@ if AVAILABLE:
                 ok = alive[b, i] and confirmed[b, i] and (moving[b, i] or req_motion == 0 or young)
                 o_valid[b, i] = ok
                 o_conf[b, i] = alive[b, i] and confirmed[b, i]
-                if not ok:
+                if not ok:  # outputs start zeroed (step): the identity's diagonal and the id remain
                     for r_ in range(4):
-                        o_mean[b, i, r_] = 0.0
-                        o_odom[b, i, r_] = 0.0
-                        for c_ in range(4):
-                            o_cov[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
+                        o_cov[b, i, r_, r_] = 1.0
                     o_id[b, i] = -1
-                    o_age[b, i] = 0.0
-                    o_hits[b, i] = 0
                     continue
                 dx = x[b, i, 0] - pose[b, 0]
                 dy = x[b, i, 1] - pose[b, 1]
@@ -716,8 +709,8 @@ def step(
     c_valid = np.empty((b, kmax), dtype=np.bool_)
     # One allocation per dtype, split into contiguous blocks (cheaper than eight at small batch sizes).
     n = b * m
-    f = np.empty(n * 25, dtype=np.float32)
-    i = np.empty(n * 2, dtype=np.int64)
+    f = np.zeros(n * 25, dtype=np.float32)  # zeroed: the kernel writes only what differs for empty slots
+    i = np.zeros(n * 2, dtype=np.int64)
     v = np.empty(n * 2, dtype=np.bool_)
     out = {
         "mean": f[: 4 * n].reshape(b, m, 4),

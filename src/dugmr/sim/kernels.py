@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dugmr._numba import parallel_chunks
+from dugmr._numba import parallel_chunks, run_chunked
 
 try:  # numba is a declared dependency, but the torch path must keep working without it.
     import numba
@@ -591,8 +591,10 @@ if AVAILABLE:
         into = max(0.0, -(ex * nx + ey * ny))
         return nx + sl * into * side * tx, ny + sl * into * side * ty
 
-    @njit(cache=True)  # serial: faster than a parallel launch at training batch sizes (scripts/bench_env.py)
+    @njit(cache=True)
     def _ped_step_kernel(
+        first,
+        stride,
         pos,
         vel,
         wp,
@@ -623,7 +625,7 @@ if AVAILABLE:
         a_w, b_w, cap_f, tol, ev, sl, b_r = prm[5], prm[6], prm[7], prm[8], prm[9], prm[10], prm[11]
         n_env, n_ped = pos.shape[0], pos.shape[1]
         n_seg, n_circ = seg.shape[1], circ.shape[1]
-        for b in range(n_env):
+        for b in range(first, n_env, stride):  # environments first, first + stride, ... (run_chunked)
             # Per-env segment tables (origin, edge, 1 / |edge|^2: one division per segment, not per query)
             # and each pedestrian's squared distances before its move, which bound the wall projection.
             s_ax = np.empty(n_seg)
@@ -759,6 +761,64 @@ if AVAILABLE:
                 o_wp[b, i] = w_i
                 o_dir[b, i] = d_i
                 o_timer[b, i] = tm
+
+    @njit(parallel=True, cache=True)
+    def _ped_step_parallel(
+        chunks,
+        pos,
+        vel,
+        wp,
+        dirn,
+        timer,
+        route,
+        route_len,
+        speed,
+        radius,
+        wait,
+        mask,
+        seg,
+        seg_mask,
+        circ,
+        circ_mask,
+        robot,
+        robot_radius,
+        prm,
+        dt,
+        o_pos,
+        o_vel,
+        o_wp,
+        o_dir,
+        o_timer,
+    ):  # pragma: no cover
+        for t in prange(chunks):
+            _ped_step_kernel(
+                t,
+                chunks,
+                pos,
+                vel,
+                wp,
+                dirn,
+                timer,
+                route,
+                route_len,
+                speed,
+                radius,
+                wait,
+                mask,
+                seg,
+                seg_mask,
+                circ,
+                circ_mask,
+                robot,
+                robot_radius,
+                prm,
+                dt,
+                o_pos,
+                o_vel,
+                o_wp,
+                o_dir,
+                o_timer,
+            )
 
 
 def raycast(
@@ -897,7 +957,10 @@ def ped_step(
     o_wp = np.empty(tuple(pos.shape[:2]), dtype=np.int64)
     o_dir = np.empty_like(o_wp)
     o_timer = np.empty(tuple(pos.shape[:2]), dtype=np.float32)
-    _ped_step_kernel(
+    run_chunked(
+        _ped_step_kernel,
+        _ped_step_parallel,
+        pos.shape[0],
         _np(pos),
         _np(state["ped_vel"]),
         _np(state["ped_wp"]),

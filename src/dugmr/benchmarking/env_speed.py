@@ -136,7 +136,8 @@ def machine() -> dict[str, Any]:
 
         from dugmr.sim import kernels
 
-        kernels.raycast(torch.zeros(2, 2), torch.zeros(2), 8, *_empty_scene(), 1.0)
+        no = torch.zeros(2, 1, dtype=torch.bool)
+        kernels.raycast(torch.zeros(2, 2), torch.zeros(2), 8, torch.zeros(2, 1, 4), no, torch.zeros(2, 1, 3), no, 1.0)
         layer = numba.threading_layer()
     except (ImportError, ValueError):
         pass
@@ -149,11 +150,6 @@ def machine() -> dict[str, Any]:
         "cores": os.cpu_count(),
         "date": time.strftime("%Y-%m-%d"),
     }
-
-
-def _empty_scene() -> tuple[torch.Tensor, ...]:
-    no = torch.zeros(2, 1, dtype=torch.bool)
-    return torch.zeros(2, 1, 4), no, torch.zeros(2, 1, 3), no
 
 
 def table(rows: list[dict[str, Any]]) -> str:

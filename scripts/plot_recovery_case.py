@@ -7,9 +7,9 @@ in grey, fading from start to end; walls in black, furniture in grey, the goal i
     python scripts/plot_recovery_case.py --benchmark clinical             # checkpoints/dugm, a found task
     python scripts/plot_recovery_case.py --run runs/dugm_r --benchmark procedural --task 7
 
-Both controllers run the benchmark's whole batch, as ``stage=evaluate`` does, so the outcomes are those of
-its ``episodes.jsonl``. Without ``--task`` the script picks the first task where the nominal policy collides
-and DUGM-R succeeds (else the one where recovery is in control longest) and says which.
+Both controllers run the benchmark's whole batch and idle finished slots, as ``stage=evaluate`` does, so the
+outcomes are those of its ``episodes.jsonl``. Without ``--task`` the script picks the first task where the
+nominal policy collides and DUGM-R succeeds (else the one where recovery is in control longest) and says which.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ def rollout(run: Path, controller: str, benchmark: str, tasks: list[int], max_st
     from dugmr.control.base import PolicyController
     from dugmr.control.switching import SwitchingController
     from dugmr.envs import make_env
+    from dugmr.sim.robot import command_to_action
     from dugmr.stages.evaluate import batch_seed, env_requirements, resolve_world_file, select_tasks
     from dugmr.stages.nominal_ppo import load_policy
 
@@ -85,6 +86,7 @@ def rollout(run: Path, controller: str, benchmark: str, tasks: list[int], max_st
         }
         for i in range(n)
     ]
+    idle = command_to_action(torch.zeros(n, 2), base.cfg.robot).clamp(-1.0, 1.0).to(torch.float32)
     xs, scores, active, peds, pmask = [], [], [], [], []
     outcome = torch.zeros(n, dtype=torch.long)
     steps = torch.full((n,), max_steps)
@@ -101,7 +103,9 @@ def rollout(run: Path, controller: str, benchmark: str, tasks: list[int], max_st
                 if "recovery_active" in out.keys()
                 else torch.zeros(n, dtype=torch.bool)
             )
-            td.set("action", out.get("action"))
+            # a slot whose episode ended idles (zero command), as in stage=evaluate: a finished slot that kept
+            # driving would draw other noise from the batch's random stream and change the others' episodes
+            td.set("action", torch.where((outcome == 0)[:, None], out.get("action").to(torch.float32), idle))
             td = env.step(td)
             nxt = td.get("next")
             running = outcome == 0
@@ -115,7 +119,7 @@ def rollout(run: Path, controller: str, benchmark: str, tasks: list[int], max_st
     env.close()
     idx = list(range(n)) if world else tasks
     act = torch.stack(active, 1)
-    act &= torch.arange(act.shape[1])[None, :] < steps[:, None]  # a finished slot keeps stepping: not counted
+    act &= torch.arange(act.shape[1])[None, :] < steps[:, None]  # a finished slot idles: not counted
     return {
         "xy": torch.stack(xs, 1),
         "score": torch.stack(scores, 1),

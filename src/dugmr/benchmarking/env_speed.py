@@ -163,10 +163,11 @@ def table(rows: list[dict[str, Any]]) -> str:
         ratio = ""
         if r["sim"] != "vmas" and r["num_envs"] in vm:
             ratio = f"{r['env_steps_per_s'] / vm[r['num_envs']]:.1f}"
+        per_env = f"{r['mb_per_env']:.2f}" if "mb_per_env" in r else "–"  # not measured for the peer
+        obs = f"{r['obs_bytes_per_env'] / 1024:.1f}" if "obs_bytes_per_env" in r else "–"
         lines.append(
             f"| {r['sim']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | {r['ms_per_batched_step']:.2f} | "
-            f"{r['peak_rss_mb']:.0f} | {r.get('mb_per_env', float('nan')):.2f} | "
-            f"{r.get('obs_bytes_per_env', 0) / 1024:.1f} | {ratio} |"
+            f"{r['peak_rss_mb']:.0f} | {per_env} | {obs} | {ratio} |"
         )
     return "\n".join(lines)
 

@@ -331,11 +331,12 @@ def test_truth_only_under_truth():
 def test_nan_action_raises(backend):
     env = NavEnv(EnvConfig(backend=backend), num_envs=2, seed=0)
     td = env.reset()
-    pose = env.world_state()["pose"].clone()
+    before = {k: env.world_state()[k].clone() for k in ("pose", "ped_pos", "ped_vel", "steps", "command")}
     td["action"] = torch.tensor([[0.0, 0.0], [math.nan, 0.0]])
     with pytest.raises(ValueError, match=r"finite.*environment\(s\) \[1\]"):
         env.step(td)
-    torch.testing.assert_close(env.world_state()["pose"], pose)  # nothing moved
+    for k, v in before.items():  # nothing moved: robots, pedestrians, counters
+        assert torch.equal(env.world_state()[k], v), k
 
 
 @pytest.mark.skipif(not kernels.AVAILABLE, reason="no numba")

@@ -246,13 +246,14 @@ class NavEnv(EnvBase):
         """``_step`` with the robot part in one compiled kernel (:func:`dugmr.sim.kernels.robot_step`): the
         same quantities as the torch code above, which is its reference (tests/test_env.py)."""
         s, cfg = self._state, self.cfg
+        if not bool(torch.isfinite(action).all()):  # before anything moves: a bad action changes no state
+            action_to_command(action, cfg.robot)  # raises the error that names the environments
         robot_xy = s["pose"][:, :2]
         new_peds = kernels.ped_step(s, robot_xy, cfg.robot.radius, self._ped_params, cfg.dt)
         s.update(new_peds)
         out = kernels.robot_step(s, action, self._robot_params)
-        if out is None:
-            action_to_command(action, cfg.robot)  # raises the error that names the environments
-            raise AssertionError("unreachable")  # pragma: no cover
+        if out is None:  # pragma: no cover - the check above already raised
+            raise ValueError("action must be finite")
         s["command"], s["pose"], s["steps"] = out["command"], out["pose"], out["steps"]
         s["clearance"], s["local_goal_w"] = out["clearance"], out["local_goal_w"]
         s["success"], s["collision"], s["timeout"] = out["flags"].unbind(0)

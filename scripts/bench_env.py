@@ -4,6 +4,7 @@
     python scripts/bench_env.py --json out.json  # and the rows as JSON
     python scripts/bench_env.py --no-vmas --batch 64
     python scripts/bench_env.py --batch 64 --observations --tracker-overhead   # + each observation pipeline
+    NUMBA_THREADING_LAYER=omp python scripts/bench_env.py --batch 64 --contend   # a layer, one core kept busy
 
 Random actions, ``step_and_maybe_reset`` (what TorchRL collectors call), no observation transform. Each row
 runs in its own process. VMAS runs when the ``bench`` extra is installed (``pip install -e '.[bench]'``).
@@ -12,6 +13,8 @@ runs in its own process. VMAS runs when the ``bench`` extra is installed (``pip 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
 
 from dugmr.benchmarking import env_speed
 
@@ -43,8 +46,23 @@ def main() -> None:
         help="also measure the Tracker's added ms per batched step (paired, alternating blocks) at these B "
         "(no value: 64)",
     )
+    ap.add_argument(
+        "--contend",
+        action="store_true",
+        help="keep one other process busy on a core during the measurements (a shared machine: how the numba "
+        "threading layers behave when the cores are not the benchmark's alone)",
+    )
     ap.add_argument("--json", type=str, default=None)
     args = ap.parse_args()
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.contend else None
+    try:
+        run(args)
+    finally:
+        if hog is not None:
+            hog.kill()
+
+
+def run(args: argparse.Namespace) -> None:
 
     rows = []
     obs_rows: list[str] = []

@@ -17,6 +17,14 @@ pytestmark = pytest.mark.skipif(
 )
 
 
+@pytest.fixture(autouse=True)
+def _split_under_any_layer(monkeypatch):
+    """The default workqueue layer runs kernels serially; let them split here (the result must not differ)."""
+    import dugmr._numba
+
+    monkeypatch.setattr(dugmr._numba, "PARALLEL_LAYERS", (*dugmr._numba.PARALLEL_LAYERS, "workqueue", "default"))
+
+
 def _twice(fn):
     """fn() with two numba threads and with one."""
     threads = numba.get_num_threads()

@@ -158,13 +158,17 @@ def test_wrong_scan_length_in_a_tensordict():
 
 
 @pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
-def test_parallel_chunks_equal_one_serial_pass():
+def test_parallel_chunks_equal_one_serial_pass(monkeypatch):
     """With several numba threads the batch is split into interleaved slices (dugmr._numba.run_chunked):
     the same tracks as one serial pass, bit for bit, on a rollout with partial steps."""
     import numba
 
+    import dugmr._numba
+
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba has a single thread here")
+    # the default workqueue layer runs the kernel serially; split it here (the result must not differ)
+    monkeypatch.setattr(dugmr._numba, "PARALLEL_LAYERS", (*dugmr._numba.PARALLEL_LAYERS, "workqueue", "default"))
     env = make_env(num_envs=8, seed=11)
     td = env.reset()
     gen = torch.Generator().manual_seed(2)

@@ -1,15 +1,23 @@
 """numba settings shared by every compiled kernel (imported first by ``dugmr/__init__.py``).
 
-Threading layer: OpenMP first. Measured on the 2-vCPU development machine (2026-12-16): launching a
-parallel kernel costs ~2 us with ``omp`` and ~100-135 us with ``workqueue``, whose workers sleep between
-launches and must be woken; a parallel kernel followed by a 2-thread torch op took the sum of the two with
-``omp`` (5.9 ms) and 1.6x the sum with ``workqueue`` (10.4 ms). numba's OpenMP pool (the system libgomp) is
-not torch's (its bundled libgomp). An earlier version of this package measured the opposite (the DUGM
-pipeline 117 ms per step with ``omp`` against 18 ms with ``workqueue``); its kernels and call pattern have
-changed since and the cause was not isolated, so ``scripts/bench_env.py`` prints the layer in use and the
-choice can be checked on any machine (``NUMBA_THREADING_LAYER=workqueue python scripts/bench_env.py``).
-Where OpenMP is missing numba falls back to TBB, then workqueue. A user's ``NUMBA_THREADING_LAYER`` is
-respected.
+Threading layer: ``workqueue`` by default, and the kernels then run serially. Measured on the 2-vCPU
+development machine (2026-12-16 11:17 UTC; ``[NUMBA_THREADING_LAYER=... | NUMBA_NUM_THREADS=1] python
+scripts/bench_env.py --batch 64 --observations dugm --no-vmas --torch-threads 2 [--contend]``), DUGM pipeline
+at B=64, ms per batched step:
+
+=============================  ============  ==========================================
+numba                          machine idle  ``--contend`` (another process busy on a core)
+=============================  ============  ==========================================
+``omp``, kernels split         4.62          17.15
+``workqueue`` (default)        6.60          12.52
+one thread                     7.01          12.18
+=============================  ============  ==========================================
+
+An OpenMP launch costs ~2 us against ~100-135 us for workqueue, so splitting kernels over threads pays only
+with ``omp``; but its spinning workers (numba's libgomp beside torch's own) collapse when anything else wants
+the cores (a training run slowed 15x while another job ran beside it). The default is the robust layer;
+``NUMBA_THREADING_LAYER=omp`` opts into the fast one on a machine left to the run: the kernels then split the
+batch over the threads, bit-identical to the serial pass (tests/test_parallel_chunks.py).
 """
 
 from __future__ import annotations
@@ -21,21 +29,26 @@ try:
     import numba
 
     if "NUMBA_THREADING_LAYER" not in os.environ:
-        numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]  # type: ignore[attr-defined]
-        numba.config.THREADING_LAYER = "default"  # type: ignore[attr-defined]  # the first of the priority list
+        numba.config.THREADING_LAYER = "workqueue"  # type: ignore[attr-defined]  # set at run time
 except ImportError:  # pragma: no cover - numba is optional at run time; the torch paths need nothing
     pass
+
+
+PARALLEL_LAYERS = ("omp", "tbb")  # layers with cheap launches (tests add "workqueue" to exercise the split)
 
 
 def parallel_chunks(batch: int) -> int:
     """Threads to split a batch of ``batch`` environments over (0: run serially).
 
-    Parallel when numba has several threads and every thread gets at least two environments: below that a
-    launch costs more than it saves.
+    Parallel only with a threading layer whose launches are cheap (OpenMP or TBB, chosen by the user: see the
+    module docstring), several numba threads, and at least two environments per thread.
     """
     try:
         threads = numba.get_num_threads()
+        layer = str(numba.config.THREADING_LAYER)  # type: ignore[attr-defined]
     except NameError:  # pragma: no cover - numba missing
+        return 0
+    if layer not in PARALLEL_LAYERS:
         return 0
     return threads if threads > 1 and batch >= 2 * threads else 0
 

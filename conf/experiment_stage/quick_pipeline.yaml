@@ -1,5 +1,5 @@
 # @package _global_
-# experiment=quick for pipeline=dugm_r: the whole chain in about 11 minutes on 2 cores (measured in
+# experiment=quick for pipeline=dugm_r: the whole chain in about 8 minutes on 2 cores (measured in
 # docs/recovery.md). It checks the chain end to end; its policies are far from the committed ones.
 pipeline:
   stages:

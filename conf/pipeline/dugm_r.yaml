@@ -2,7 +2,7 @@
 # DUGM-R end to end in one run directory (paper, Fig. 1): nominal PPO -> RVF dataset -> RVF -> thresholds ->
 # recovery PPO -> evaluation of the nominal policy alone and of DUGM-R (src/dugmr/stages/pipeline.py).
 #   dugmr pipeline=dugm_r observation=dugm run_dir=runs/dugm_r                  # the paper's budgets
-#   dugmr pipeline=dugm_r experiment=quick                                      # ~11 minutes on 2 cores
+#   dugmr pipeline=dugm_r experiment=quick                                      # ~8 minutes on 2 cores
 #   dugmr pipeline=dugm_r pipeline.stages.recovery.total_frames=200000 ...     # any stage field
 # The same command with the same run_dir continues an interrupted pipeline.
 defaults:

@@ -38,15 +38,21 @@ def _twice(fn):
     return a, b
 
 
+def _random_steps(env, steps, seed):
+    """Yield each step's output under uniform random actions."""
+    td = env.reset()
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(steps):
+        td["action"] = torch.rand(td.batch_size[0], 2, generator=g) * 2 - 1
+        td = env.step(td)["next"]
+        yield td
+
+
 def test_env_steps_equal():
     def rollout():
         env = dugmr.make_env(num_envs=8, seed=4)
-        td = env.reset()
-        g = torch.Generator().manual_seed(1)
         out = []
-        for _ in range(30):
-            td["action"] = torch.rand(8, 2, generator=g) * 2 - 1
-            td = env.step(td)["next"]
+        for td in _random_steps(env, 30, seed=1):
             s = env.world_state()
             out.append((td["scan"].clone(), s["ped_pos"].clone(), s["pose"].clone()))
         return out
@@ -58,14 +64,7 @@ def test_env_steps_equal():
 
 @pytest.mark.parametrize("name", ["dugm", "ddgm_fi", "ogm"])
 def test_grid_observations_equal(name):
-    env = dugmr.make_env(num_envs=8, seed=6, tracks=True)
-    td = env.reset()
-    g = torch.Generator().manual_seed(3)
-    tds = []
-    for _ in range(25):
-        td["action"] = torch.rand(8, 2, generator=g) * 2 - 1
-        td = env.step(td)["next"]
-        tds.append(td.clone())
+    tds = [td.clone() for td in _random_steps(dugmr.make_env(num_envs=8, seed=6, tracks=True), 25, seed=3)]
     assert any(bool(t["tracks", "valid"].any()) for t in tds)
     t = OBSERVATIONS[name](ObservationConfig(name=name))
     par, ser = _twice(lambda: [t.compute(x) for x in tds])

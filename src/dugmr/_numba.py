@@ -13,7 +13,8 @@ numba                          machine idle  ``--contend`` (another process busy
 one thread                     7.01          12.18
 =============================  ============  ==========================================
 
-An OpenMP launch costs ~2 us against ~100-135 us for workqueue, so splitting kernels over threads pays only
+An OpenMP launch costs 1.9 us against 136-139 us for workqueue (``numba_parallel_launch_us`` in
+``scripts/bench_env.py``'s machine line), so splitting kernels over threads pays only
 with ``omp``; but its spinning workers (numba's libgomp beside torch's own) collapse when anything else wants
 the cores (a training run slowed 15x while another job ran beside it). The default is the robust layer;
 ``NUMBA_THREADING_LAYER=omp`` opts into the fast one on a machine left to the run: the kernels then split the

@@ -130,26 +130,44 @@ def run_isolated(kind: str, **kwargs: Any) -> dict[str, Any]:
 def machine() -> dict[str, Any]:
     import os
 
-    layer = None
-    try:  # the threading layer numba picks (dugmr._numba sets the priority); started by one tiny launch
+    layer, launch_us = None, None
+    try:  # the threading layer numba uses (dugmr._numba picks it), started by timing a tiny parallel launch
         import numba
 
-        from dugmr.sim import kernels
+        import dugmr._numba  # noqa: F401 - sets the layer before the first launch
 
-        no = torch.zeros(2, 1, dtype=torch.bool)
-        kernels.raycast(torch.zeros(2, 2), torch.zeros(2), 8, torch.zeros(2, 1, 4), no, torch.zeros(2, 1, 3), no, 1.0)
+        launch_us = _launch_us()
         layer = numba.threading_layer()
     except (ImportError, ValueError):
         pass
     return {
         "numba_threading_layer": layer,
         "numba_threads": numba.get_num_threads() if layer else None,
+        "numba_parallel_launch_us": launch_us,
         "python": platform.python_version(),
         "torch": torch.__version__,
         "cpu": platform.processor() or platform.machine(),
         "cores": os.cpu_count(),
         "date": time.strftime("%Y-%m-%d"),
     }
+
+
+def _launch_us(calls: int = 2000) -> float:
+    """Microseconds per launch of a parallel numba kernel that does almost nothing (64 additions)."""
+    import numpy as np
+    from numba import njit, prange
+
+    @njit(parallel=True)
+    def tiny(a: np.ndarray) -> None:  # pragma: no cover - compiled
+        for i in prange(a.shape[0]):
+            a[i] += 1.0
+
+    a = np.zeros(64)
+    tiny(a)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        tiny(a)
+    return round(1e6 * (time.perf_counter() - t0) / calls, 1)
 
 
 def table(rows: list[dict[str, Any]]) -> str:

@@ -287,7 +287,7 @@ class EnvConfig:
     # installed; "torch" = the pure-torch reference (any device).
     backend: Literal["auto", "torch", "numba"] = "auto"
     # Procedural worlds (and their planner tables) are sampled this many at a time and handed out as episodes
-    # start: one world at a time costs ~9 ms of fixed overhead, 64 at once ~2 ms each. 1 = sample on demand.
+    # start: one world at a time is mostly fixed Python overhead, which a batch shares. 1 = sample on demand.
     # Fixed-task worlds (benchmark YAML with a task id) are always built on demand.
     world_pool: int = 64
     robot: RobotConfig = field(default_factory=RobotConfig)

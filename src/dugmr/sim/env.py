@@ -69,9 +69,10 @@ class NavEnv(EnvBase):
         self.generator = make_generator(self.cfg)
         self.planner = Planner(self.cfg.planner, device=self.device, backend=self.cfg.backend)
         self._rng = torch.Generator()
-        backend = self.cfg.backend
-        self._use_numba = backend == "numba" or (backend == "auto" and self.device.type == "cpu" and kernels.AVAILABLE)
+        self._use_numba = kernels.selected(self.cfg.backend, self.device)
         if self._use_numba:
+            if not kernels.AVAILABLE:
+                raise RuntimeError("env.backend='numba' requested but numba is not installed; use backend='torch'")
             self._robot_params = kernels.robot_step_params(self.cfg)
             self._ped_params = ped_params(self.cfg.pedestrians)
         self._beam_rel = torch.arange(self.cfg.lidar.num_beams, device=self.device) * (
@@ -252,8 +253,6 @@ class NavEnv(EnvBase):
         new_peds = kernels.ped_step(s, robot_xy, cfg.robot.radius, self._ped_params, cfg.dt)
         s.update(new_peds)
         out = kernels.robot_step(s, action, self._robot_params)
-        if out is None:  # pragma: no cover - the check above already raised
-            raise ValueError("action must be finite")
         s["command"], s["pose"], s["steps"] = out["command"], out["pose"], out["steps"]
         s["clearance"], s["local_goal_w"] = out["clearance"], out["local_goal_w"]
         s["success"], s["collision"], s["timeout"] = out["flags"].unbind(0)

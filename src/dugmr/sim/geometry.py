@@ -93,8 +93,7 @@ def raycast(
     ``backend``: ``numba`` (CPU kernel with angular culling), ``torch`` (reference, any device) or
     ``auto`` (numba on CPU when installed, else torch).
     """
-    use_numba = backend == "numba" or (backend == "auto" and origin.device.type == "cpu" and kernels.AVAILABLE)
-    if use_numba:
+    if kernels.selected(backend, origin.device):
         if not kernels.AVAILABLE:
             raise RuntimeError("raycast backend 'numba' requested but numba is not installed")
         if origin.device.type != "cpu":

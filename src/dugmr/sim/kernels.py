@@ -474,18 +474,12 @@ if AVAILABLE:
         o_terms,
         o_local_goal,
     ):  # pragma: no cover
-        # prm: see robot_step. Returns the number of environments with a non-finite action (nothing written).
+        # prm: see robot_step_params. The actions must be finite (NavEnv checks them before anything moves).
         v_max, w_max, acc_v, acc_w, dt, rad = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
         col_d, goal_tol, max_steps = prm[6], prm[7], prm[8]
         res = np.float32(prm[27])
         rows, cols = int(prm[28]), int(prm[29])
         n_env = action.shape[0]
-        bad = 0
-        for b in range(n_env):
-            if not (math.isfinite(action[b, 0]) and math.isfinite(action[b, 1])):
-                bad += 1
-        if bad:
-            return bad
         for b in range(n_env):
             # robot.action_to_command, robot.rate_limit (commands kept in float32, as stored)
             a_v = min(1.0, max(-1.0, action[b, 0]))
@@ -580,7 +574,6 @@ if AVAILABLE:
             else:
                 o_local_goal[b, 0] = origin[b, 0] + (np.float32(target % cols) + np.float32(0.5)) * res
                 o_local_goal[b, 1] = origin[b, 1] + (np.float32(target // cols) + np.float32(0.5)) * res
-        return 0
 
     @njit(cache=True, inline="always")
     def _slide(nx, ny, ex, ey, sl):  # pragma: no cover
@@ -876,6 +869,12 @@ def scan_noise(
     return ranges
 
 
+def selected(backend: str, device: torch.device | str) -> bool:
+    """Whether ``backend`` (``auto`` | ``numba`` | ``torch``) runs these kernels for tensors on ``device``:
+    ``numba`` always (the caller raises where numba is missing), ``auto`` on CPU when numba is installed."""
+    return backend == "numba" or (backend == "auto" and torch.device(device).type == "cpu" and AVAILABLE)
+
+
 def set_threads(n: int) -> None:
     """Limit numba's worker threads (e.g. to share cores with a collector)."""
     if AVAILABLE:
@@ -995,10 +994,10 @@ def ped_step(
     }
 
 
-def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.ndarray) -> dict[str, torch.Tensor] | None:
+def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.ndarray) -> dict[str, torch.Tensor]:
     """Fused robot step on CPU float32 state: command, pose, clearance, terminations, the seven nominal reward
     terms and the new local goal, computed as in ``NavEnv._step`` (the torch reference). ``prm`` from
-    :func:`robot_step_params`. Returns None when an action is not finite (nothing is written)."""
+    :func:`robot_step_params`; ``action`` must be finite (the caller checks)."""
     b = action.shape[0]
     out = {
         "command": np.empty((b, 2), dtype=np.float32),
@@ -1009,7 +1008,7 @@ def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.nda
         "terms": np.empty((7, b), dtype=np.float32),
         "local_goal_w": np.empty((b, 2), dtype=np.float32),
     }
-    bad = _robot_step_kernel(
+    _robot_step_kernel(
         _np(action.float()),
         _np(state["command"]),
         _np(state["pose"]),
@@ -1029,8 +1028,6 @@ def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.nda
         prm,
         *out.values(),
     )
-    if bad:
-        return None
     return {key: torch.from_numpy(v) for key, v in out.items()}
 
 

@@ -77,9 +77,8 @@ def step_pedestrians(
     if p == 0:
         return
     mask = state["ped_mask"]
-    use_numba = backend == "numba" or (backend == "auto" and pos.device.type == "cpu" and kernels.AVAILABLE)
     geo = (state["segments"], state["seg_mask"], state["circles"], state["circ_mask"])
-    if use_numba:  # the fused kernel computes exactly the torch code below
+    if kernels.selected(backend, pos.device):  # the fused kernel computes exactly the torch code below
         state.update(kernels.ped_step(state, robot_xy, robot_radius, ped_params(cfg), dt))
         return
     radius = state["ped_radius"]

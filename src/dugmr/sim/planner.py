@@ -116,9 +116,7 @@ class Planner:
         self.hops = max(1, round(cfg.lookahead / cfg.resolution))
 
     def _backend(self) -> str:
-        if self.backend == "auto":
-            return "numba" if (kernels.AVAILABLE and self.device.type == "cpu") else "torch"
-        return self.backend
+        return "numba" if kernels.selected(self.backend, self.device) else "torch"
 
     def cell_of(self, xy: torch.Tensor, origin: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(row, col) [B] of points [B, 2], clamped to the grid."""

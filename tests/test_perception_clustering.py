@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from dugmr.perception import TrackerConfig, tracker_config
+from dugmr.perception import TrackerConfig, TrackerCore, tracker_config
+from dugmr.perception import kernels as perception_kernels
 from dugmr.perception.clustering import cluster_scan, valid_beams
 from dugmr.perception.synthetic import scan_of
 
@@ -106,3 +107,56 @@ def test_straight_box_face_dropped_corner_kept_is_static_candidate():
     face = [(2.0, -0.3, 2.0, 0.3)]
     c = _clusters(scan_of((0.0, 0.0, 0.0), segments=face))
     assert int(c.valid.sum()) == 0
+
+
+def _edge_case_scans() -> torch.Tensor:
+    """Scans that exercise the ring logic of the clustering kernel (starts, wrap-around, gaps)."""
+    inf = float("inf")
+    rows = [torch.full((360,), inf)]  # no valid return
+    one = torch.full((360,), inf)
+    one[7] = 2.0
+    rows.append(one)  # a single return
+    two = torch.full((360,), inf)
+    two[359], two[0] = 2.0, 2.0
+    rows.append(two)  # two returns either side of beam 0
+    rows.append(torch.full((360,), 1.0))  # a ring with no break
+    broken = torch.full((360,), 1.0)
+    broken[200:203] = inf
+    rows.append(broken)  # a ring with one break
+    straddle = scan_of((0.0, 0.0, 0.0), circles=[(2.0, 0.0, 0.25)], segments=WALLS)
+    rows.append(straddle)  # a pedestrian across beam 0, walls beside
+    first_start = straddle.clone()
+    first_start[350:360] = inf
+    rows.append(first_start)  # the first valid beam starts a cluster (its predecessor is far)
+    gappy = scan_of((0.0, 0.0, 0.0), circles=[(1.5, 0.1, 0.25), (2.5, -1.0, 0.22)], segments=WALLS)
+    gappy[::7] = float("nan")  # single dropouts everywhere: bridged
+    gappy[0] = gappy[1] = float("nan")  # two at the ring's seam: a break there
+    rows.append(gappy)
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(4):  # clutter: short clusters, dropouts, out-of-range returns
+        r = 0.5 + 7.0 * torch.rand(360, generator=gen)
+        r = torch.where(torch.rand(360, generator=gen) < 0.6, r.roll(1), r)  # runs of near-equal ranges
+        r[torch.rand(360, generator=gen) < 0.1] = inf
+        r[torch.rand(360, generator=gen) < 0.05] = float("nan")
+        rows.append(r)
+    return torch.stack(rows).to(torch.float32)
+
+
+@pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
+def test_numba_clusters_equal_torch_on_ring_edge_cases():
+    """The kernel walks the scan as a ring (starts, the cluster across beam 0, a ring with no break): the
+    same clusters and static map as the torch reference, bit for bit."""
+    scans = _edge_case_scans()
+    b = scans.shape[0]
+    odom = torch.zeros(b, 5)
+    odom[:, 2] = torch.linspace(-3.0, 3.0, b)  # the static map stamps in rotated frames
+    fast, ref = TrackerCore({"backend": "numba"}), TrackerCore({"backend": "torch"})
+    for step in range(3):  # the same scans again: the static map's runs grow
+        fast.step(scans, odom)
+        ref.step(scans, odom)
+        ca, cb = fast.last_clusters, ref.last_clusters
+        assert torch.equal(ca["valid"], cb["valid"]), step
+        assert bool(ca["valid"].any())
+        assert torch.equal(ca["centre"], cb["centre"]), step  # float64 both: the same operations
+        assert torch.equal(ca["static_frac"], cb["static_frac"]), step
+        assert torch.equal(fast.state.smap, ref.state.smap), step

@@ -1,9 +1,16 @@
 """Cost of the tracker inside the env loop: ``TransformedEnv(make_env(B), Tracker())`` against the bare env.
 
 Random actions and ``step_and_maybe_reset`` (what TorchRL collectors call), as in
-:mod:`dugmr.benchmarking.env_speed`. The two envs are timed in alternating blocks so that load from other
-processes on a shared machine falls on both alike; the overhead is the median over blocks of the paired
-difference in milliseconds per batched step.
+:mod:`dugmr.benchmarking.env_speed`. Every env gets the same seed and the same action sequence (one seeded
+generator each), so all run identical episodes and block ``i`` of one does exactly the simulator work of
+block ``i`` of the others: a difference is the tracker alone, not a different number of resets. The envs are
+timed in alternating blocks so that load from other processes on a shared machine falls on all alike; an
+overhead is the median over blocks of the paired difference in milliseconds per batched step.
+
+Besides the tracked env, the same blocks time an ``outputs only`` transform that writes the tracker's eight
+output tensors without computing them: the part of the overhead that is TorchRL and TensorDict handling a
+transform and its outputs, which no kernel speed removes. The time spent inside :meth:`TrackerCore.step`
+(the kernel and its Python) is also clocked directly.
 
     from dugmr.perception.bench import measure_tracker_overhead
     print(measure_tracker_overhead(num_envs=64))
@@ -17,22 +24,86 @@ from collections.abc import Mapping
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
+
+from dugmr.perception.transform import Tracker, TrackerCore
 
 
-def _time_block(env: Any, td: Any, steps: int) -> tuple[float, float, Any]:
-    """Wall-clock and process-CPU milliseconds per batched step over ``steps`` steps."""
+class _Actions:
+    """Uniform random actions within the env's action bounds from a generator of its own (reproducible)."""
+
+    def __init__(self, env: Any, seed: int):
+        spec = env.action_spec
+        self.low, self.span = spec.space.low, spec.space.high - spec.space.low
+        self.key = env.action_key
+        self.gen = torch.Generator().manual_seed(seed)
+
+    def __call__(self, td: Any) -> Any:
+        td.set(self.key, self.low + self.span * torch.rand(self.low.shape, generator=self.gen))
+        return td
+
+
+def _time_block(env: Any, td: Any, steps: int, actions: Any = None) -> tuple[float, float, Any]:
+    """Wall-clock and process-CPU milliseconds per batched step over ``steps`` steps.
+
+    ``actions(td)`` writes the action (``env.rand_action`` when None).
+    """
+    act = env.rand_action if actions is None else actions
     t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
-        td = env.rand_action(td)
+        td = act(td)
         _, td = env.step_and_maybe_reset(td)
     return 1000 * (time.perf_counter() - t0) / steps, 1000 * (time.process_time() - c0) / steps, td
 
 
+class _OutputsOnly(Tracker):
+    """The tracker's key schema and handling, with freshly allocated empty outputs instead of tracking."""
+
+    def _empty(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
+        b, m = td.batch_size[0], self.cfg.max_tracks
+        return {
+            "mean": torch.zeros(b, m, 4), "cov": torch.zeros(b, m, 4, 4), "valid": torch.zeros(b, m, dtype=torch.bool),
+            "id": torch.full((b, m), -1), "age": torch.zeros(b, m), "hits": torch.zeros(b, m, dtype=torch.int64),
+            "confirmed": torch.zeros(b, m, dtype=torch.bool), "mean_odom": torch.zeros(b, m, 4),
+        }
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._write(next_tensordict, self._empty(next_tensordict))
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._write(tensordict_reset, self._empty(tensordict_reset))
+
+
+class _Clock:
+    """Seconds spent inside ``TrackerCore.step``, per core (wraps the method while measuring)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[int, float] = {}
+        self._orig = TrackerCore.step
+        clock = self
+
+        def step(core: TrackerCore, *args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return clock._orig(core, *args, **kwargs)
+            finally:
+                clock.seconds[id(core)] = clock.seconds.get(id(core), 0.0) + time.perf_counter() - t0
+
+        self._step = step
+
+    def __enter__(self) -> _Clock:
+        TrackerCore.step = self._step  # type: ignore[method-assign,assignment]
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        TrackerCore.step = self._orig  # type: ignore[method-assign]
+
+
 def measure_tracker_overhead(
     num_envs: int = 64,
-    steps: int = 200,
+    steps: int = 100,
     warmup: int = 30,
-    repeats: int = 5,
+    repeats: int = 15,
     seed: int = 0,
     torch_threads: int = 1,
     world: str = "bench",
@@ -45,7 +116,7 @@ def measure_tracker_overhead(
         steps: batched steps per timed block.
         warmup: untimed steps first (numba compilation, caches).
         repeats: alternating blocks per env.
-        seed: env seed (both envs get the same worlds).
+        seed: env seed and action seed (all envs get the same worlds and actions).
         torch_threads: torch intra-op threads. Set again after the first reset: numba's OpenMP threading
             layer shares libgomp with torch and resets its thread count at the first parallel kernel.
         world: ``"bench"`` (the env benchmark's scene, see ``env_speed.BENCH_WORLD``) or ``"default"``.
@@ -53,58 +124,71 @@ def measure_tracker_overhead(
 
     Returns:
         ``ms_bare``, ``ms_tracked`` (medians of wall-clock ms per step), ``overhead_ms`` (median paired
-        difference), the same in process CPU time (``cpu_*``), the per-block lists, and the settings.
+        difference), ``outputs_only_ms`` (the same for writing the outputs without tracking), ``core_ms``
+        (time inside ``TrackerCore.step`` per batched step, resets included), ``cpu_overhead_ms`` (the paired
+        difference in process CPU time, which leaves out waits for a core), the per-block lists, and the
+        settings.
     """
     torch.set_num_threads(torch_threads)
     from torchrl.envs import TransformedEnv
 
     from dugmr import make_env
     from dugmr.benchmarking.env_speed import BENCH_WORLD
-    from dugmr.perception.transform import Tracker
 
     overrides: dict[str, Any] = dict(BENCH_WORLD) if world == "bench" else {}
-    bare = make_env(num_envs=num_envs, seed=seed, config=overrides)
-    tracked = TransformedEnv(make_env(num_envs=num_envs, seed=seed, config=overrides), Tracker(tracker))
-    td_b, td_t = bare.reset(), tracked.reset()
+
+    def env_with(transform: Any = None) -> Any:
+        env = make_env(num_envs=num_envs, seed=seed, config=overrides)
+        return env if transform is None else TransformedEnv(env, transform)
+
+    envs = {
+        "bare": env_with(),
+        "tracked": env_with(Tracker(tracker)),
+        "outputs_only": env_with(_OutputsOnly(tracker)),
+    }
+    tds = {k: e.reset() for k, e in envs.items()}
+    acts = {k: _Actions(e, seed) for k, e in envs.items()}  # the same actions: the same episodes
     torch.set_num_threads(torch_threads)
-    *_, td_b = _time_block(bare, td_b, warmup)
-    *_, td_t = _time_block(tracked, td_t, warmup)
-    ms_b: list[float] = []
-    ms_t: list[float] = []
-    cpu_b: list[float] = []
-    cpu_t: list[float] = []
-    for _ in range(repeats):
-        a, ca, td_b = _time_block(bare, td_b, steps)
-        c, cc, td_t = _time_block(tracked, td_t, steps)
-        ms_b.append(a)
-        ms_t.append(c)
-        cpu_b.append(ca)
-        cpu_t.append(cc)
-    diffs = [t - b for t, b in zip(ms_t, ms_b, strict=True)]
-    cpu_diffs = [t - b for t, b in zip(cpu_t, cpu_b, strict=True)]
+    wall: dict[str, list[float]] = {k: [] for k in envs}
+    cpu: dict[str, list[float]] = {k: [] for k in envs}
+    with _Clock() as clock:
+        for rep in range(repeats + 1):
+            for k, env in envs.items():
+                ms, cms, tds[k] = _time_block(env, tds[k], warmup if rep == 0 else steps, acts[k])
+                if rep == 0:  # warm-up: not timed, and not clocked
+                    clock.seconds.clear()
+                else:
+                    wall[k].append(ms)
+                    cpu[k].append(cms)
+
+    def paired(k: str, times: dict[str, list[float]]) -> float:
+        return statistics.median([t - b for t, b in zip(times[k], times["bare"], strict=True)])
+
+    core = envs["tracked"].transform.core
+
     return {
         "num_envs": num_envs,
         "steps_per_block": steps,
         "repeats": repeats,
         "torch_threads": torch.get_num_threads(),
         "world": world,
-        "ms_bare": statistics.median(ms_b),
-        "ms_tracked": statistics.median(ms_t),
-        "overhead_ms": statistics.median(diffs),
-        # Process CPU time: on a shared machine it leaves out the time the process waits for a core.
-        "cpu_ms_bare": statistics.median(cpu_b),
-        "cpu_ms_tracked": statistics.median(cpu_t),
-        "cpu_overhead_ms": statistics.median(cpu_diffs),
-        "blocks_bare": ms_b,
-        "blocks_tracked": ms_t,
+        "ms_bare": statistics.median(wall["bare"]),
+        "ms_tracked": statistics.median(wall["tracked"]),
+        "overhead_ms": paired("tracked", wall),
+        "outputs_only_ms": paired("outputs_only", wall),
+        "core_ms": 1000 * clock.seconds.get(id(core), 0.0) / (repeats * steps),
+        "cpu_overhead_ms": paired("tracked", cpu),
+        "blocks_bare": wall["bare"],
+        "blocks_tracked": wall["tracked"],
     }
 
 
 def table(row: Mapping[str, Any]) -> str:
-    """One Markdown row for ``scripts/bench_env.py``'s tracker column."""
+    """Markdown rows for ``scripts/bench_env.py``'s tracker column."""
     return (
-        "| B | bare ms / step | with Tracker ms / step | tracker overhead ms / step | overhead, CPU time |\n"
-        "| ---: | ---: | ---: | ---: | ---: |\n"
+        "| B | bare ms / step | with Tracker ms / step | tracker overhead ms / step | in TrackerCore.step "
+        "ms / step | outputs-only transform ms / step | overhead, CPU time |\n"
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
         f"| {row['num_envs']} | {row['ms_bare']:.2f} | {row['ms_tracked']:.2f} | {row['overhead_ms']:.3f} | "
-        f"{row['cpu_overhead_ms']:.3f} |"
+        f"{row['core_ms']:.3f} | {row['outputs_only_ms']:.3f} | {row['cpu_overhead_ms']:.3f} |"
     )

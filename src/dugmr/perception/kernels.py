@@ -5,10 +5,11 @@ It computes exactly what :func:`dugmr.perception.tracking.step_torch` followed b
 :func:`dugmr.perception.tracking.robot_frame_outputs` computes, one environment per iteration (tested
 against them on simulator rollouts); the torch functions stay the definition and the path for other devices.
 The batched torch step costs a few hundred small tensor ops (~3 ms at B=16 on one core); here one
-environment is a few microseconds, which is what keeps the tracker under 0.5 ms per batched step at B=64.
+environment with a 360-beam scan costs several microseconds (docs/benchmarks.md has the measured cost).
 
-The kernel steps a strided slice of the batch; with more than one numba thread, ``_step_parallel`` runs one
-slice per thread (numba's OpenMP launch costs microseconds, see ``dugmr._numba``).
+The kernel steps a strided slice of the batch; with more than one numba thread (the OpenMP layer, see
+``dugmr._numba``), ``_step_parallel`` runs one slice per thread, each with its own scratch buffers, so the
+result is the serial one bit for bit.
 
 The state arrays (numpy views of :class:`~dugmr.perception.tracking.TrackState`) are updated in place.
 """
@@ -106,8 +107,13 @@ if AVAILABLE:
         """Static-map update and clusters of one scan into the K slots ``c_*`` (nearest first).
 
         Returns the number of clusters kept. ``c_frac`` receives the fraction of each kept cluster's returns
-        in cells flagged static. ``wf`` [8, R] float, ``wb`` [3, R] bool and ``wi`` [R] int are scratch
+        in cells flagged static. ``wf`` [8, R] float, ``wb`` [2, R] bool and ``wi`` [4, R + 1] int are scratch
         buffers (allocated once per batch, not per scan).
+
+        Four passes over the beams, each with little branching (a mispredicted branch per beam cost more
+        than the arithmetic): returns; static map and predecessors; cluster starts, listed; then each
+        cluster from its start to the next, where only the ones that pass the count and width filters are
+        walked beam by beam (walls, most of a scan, are rejected from their end points alone).
         """
         r = scan.shape[0]
         range_max, sigma_r, min_break = fp[_RANGE_MAX], fp[_SIGMA_R], fp[_MIN_BREAK]
@@ -118,8 +124,7 @@ if AVAILABLE:
         g, keep_steps, persist_steps, gap_steps = ip[_MAP_SIZE], ip[_MAP_KEEP], ip[_MAP_PERSIST], ip[_MAP_GAP]
         inv_res = 1.0 / fp[_MAP_RES]
         valid = wb[0]
-        start = wb[1]
-        flag = wb[2]
+        flag = wb[1]
         px = wf[0]
         py = wf[1]
         rng = wf[2]
@@ -128,7 +133,10 @@ if AVAILABLE:
         f_r = wf[5]
         f_fr = wf[6]
         f_fl = wf[7]
-        members = wi
+        pred = wi[0]  # the last valid beam before each beam (-1 before the first valid one)
+        n_before = wi[1]  # valid beams before each beam; [R] holds the total
+        starts = wi[2]  # cluster starts in scan order, from index 1 (index 0 takes the first valid beam)
+        order = wi[3]
         ox = np.float64(pose[0])
         oy = np.float64(pose[1])
         for k in range(c_valid.shape[0]):
@@ -137,24 +145,26 @@ if AVAILABLE:
             c_y[k] = 0.0
             c_rng[k] = math.inf
             c_frac[k] = 0.0
-        # Returns, then static map and cluster starts. A valid beam starts a cluster unless it is linked
-        # to its predecessor (the previous valid beam); the first valid beam's predecessor is the last one
-        # (the scan is a ring) and is settled after the loop.
-        j_first = -1
-        lastv = -1
-        n_start = 0
         for j in range(r):  # returns: branch-free, so this loop vectorises
             v = np.float64(scan[j])
             ok = v > 0.0 and v <= range_max  # False for NaN and inf as well
             valid[j] = ok
-            start[j] = False
             flag[j] = False
             rng[j] = v if ok else 0.0
             px[j] = v * cos[j] if ok else 0.0
             py[j] = v * sin[j] if ok else 0.0
+        j_first = -1
+        lastv = -1
+        nv = 0
         for j in range(r):
+            pred[j] = lastv
+            n_before[j] = nv
             if not valid[j]:
                 continue
+            nv += 1
+            if lastv < 0:
+                j_first = j
+            lastv = j
             qx = px[j]
             qy = py[j]
             # Static map (tracking.update_static_map): the return stamps its cell.
@@ -172,115 +182,132 @@ if AVAILABLE:
             if now - smap[cell, 0] >= persist_steps:
                 smap[cell, 2] = now
             flag[j] = now - smap[cell, 2] <= keep_steps
-            if lastv < 0:
-                j_first = j
-            elif _starts(j, lastv, j - lastv, rng, px, py, factors, max_gap, sigma_r, min_break):
-                start[j] = True
-                n_start += 1
-            lastv = j
+        n_before[r] = nv
         if j_first < 0:
             return 0
+        # A valid beam starts a cluster unless it is linked to its predecessor. Branch-free: every beam
+        # writes its index and only starts advance the count. The first valid beam's predecessor is the
+        # last one (the scan is a ring), settled after the loop.
+        lim = max_gap + 1
+        n_start = 0
+        for j in range(r):
+            q = pred[j]
+            qq = q if q >= 0 else j
+            gap = j - qq
+            thr = max(min(rng[j], rng[qq]) * factors[min(gap, lim)] + 3 * sigma_r, min_break)
+            dx = px[j] - px[qq]
+            dy = py[j] - py[qq]
+            s = valid[j] & (q >= 0) & ((gap > lim) | (dx * dx + dy * dy > thr * thr))
+            starts[1 + n_start] = j
+            n_start += s
+        base = 1
         if _starts(j_first, lastv, j_first + r - lastv, rng, px, py, factors, max_gap, sigma_r, min_break):
-            start[j_first] = True
-            n_start += 1
-        s0 = j_first  # a ring with no break is one cluster starting at its first valid beam
-        if n_start == 0:
-            start[j_first] = True
-        else:
-            for j in range(r):
-                if start[j]:
-                    s0 = j
-                    break
-        # Walk the scan from s0; finalize a cluster at each new start and at the end. Sums run in scan order
-        # from the cluster's start, as the reference's scatter_add does.
+            base = 0
+        elif n_start == 0:
+            base = 0  # a ring with no break is one cluster starting at its first valid beam
+        starts[0] = j_first
+        n = n_start + 1 - base
+        # Each cluster runs from its start to the next start (the last one round the ring to the first).
+        # Sums run in scan order from the cluster's start, as the reference's scatter_add does.
         ncl = 0
-        nm = 0
-        sx = 0.0
-        sy = 0.0
-        nf = 0.0
-        for o in range(r + 1):
-            j = s0 + o
-            if j >= r:
-                j -= r
-            boundary = o == r or (valid[j] and start[j])
-            if boundary and nm > 0:
-                # Finalize the cluster in members[:nm] (all valid beams, in scan order from its start).
-                cnt = nm
-                ax = px[members[0]]
-                ay = py[members[0]]
-                ex = px[members[nm - 1]] - ax
-                ey = py[members[nm - 1]] - ay
-                w = math.sqrt(ex * ex + ey * ey)
-                keep = cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w
-                if keep and w >= s_minw:  # the curvature test, only where it applies (walls skip it)
-                    bend = 0.0
-                    for t in range(nm):
-                        qx = px[members[t]] - ax
-                        qy = py[members[t]] - ay
-                        if w > 1e-9:
-                            dv = abs(qx * ey - qy * ex) / max(w, 1e-9)
-                        else:
-                            dv = math.sqrt(qx * qx + qy * qy)
-                        bend = max(bend, dv)
-                    keep = bend >= max(s_rel * w, s_abs)
-                if keep:
-                    n = max(cnt, 1.0)
-                    cx = sx / n
-                    cy = sy / n
-                    cr = max(math.sqrt(cx * cx + cy * cy), 1e-9)
-                    push = (math.pi / 4) * min(max(w / 2, rad_min), rad_max)
-                    cx = cx + push * cx / cr
-                    cy = cy + push * cy / cr
-                    f_r[ncl] = math.sqrt(cx * cx + cy * cy)  # the first guess orders the clusters
-                    # Fixed-radius circle fit (clustering.fit_circles).
-                    gx0 = cx
-                    gy0 = cy
-                    for _ in range(fit_iters):
-                        hxx = 0.0
-                        hxy = 0.0
-                        hyy = 0.0
-                        gx = 0.0
-                        gy = 0.0
-                        for t in range(nm):
-                            dx = px[members[t]] - cx
-                            dy = py[members[t]] - cy
-                            nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
-                            ux = dx / nrm
-                            uy = dy / nrm
-                            res = nrm - rho
-                            hxx += ux * ux
-                            hxy += ux * uy
-                            hyy += uy * uy
-                            gx += ux * res
-                            gy += uy * res
-                        hxx += 1e-6
-                        hyy += 1e-6
-                        det = hxx * hyy - hxy * hxy
-                        cx = cx + (hyy * gx - hxy * gy) / det
-                        cy = cy + (hxx * gy - hxy * gx) / det
-                    mx = gx0 - cx
-                    my = gy0 - cy
-                    if not (math.sqrt(mx * mx + my * my) <= rho):  # diverged (or NaN): keep the guess
-                        cx = gx0
-                        cy = gy0
-                    f_x[ncl] = cx
-                    f_y[ncl] = cy
-                    f_fr[ncl] = math.sqrt(cx * cx + cy * cy)
-                    f_fl[ncl] = nf / max(cnt, 1.0)
-                    ncl += 1
-                nm = 0
-                sx = 0.0
-                sy = 0.0
-                nf = 0.0
-            if o < r and valid[j]:
-                members[nm] = j
-                nm += 1
-                sx += px[j]
-                sy += py[j]
-                if flag[j]:
-                    nf += 1.0
-        # Nearest first (stable among equal ranges: scan order).
-        order = np.argsort(f_r[:ncl], kind="mergesort")
+        for c in range(n):
+            s = starts[base + c]
+            if c + 1 < n:
+                e = starts[base + c + 1]
+                cnt = n_before[e] - n_before[s]
+                last = pred[e]
+            else:
+                e = starts[base] + r
+                cnt = n_before[r] - n_before[s] + n_before[starts[base]]
+                last = pred[starts[base]] if starts[base] > j_first else lastv
+            ax = px[s]
+            ay = py[s]
+            ex = px[last] - ax
+            ey = py[last] - ay
+            w = math.sqrt(ex * ex + ey * ey)
+            keep = cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w
+            if keep and w >= s_minw:  # the curvature test, only where it applies (walls skip it)
+                bend = 0.0
+                for o in range(s, e):
+                    j = o if o < r else o - r
+                    if not valid[j]:
+                        continue
+                    qx = px[j] - ax
+                    qy = py[j] - ay
+                    if w > 1e-9:
+                        dv = abs(qx * ey - qy * ex) / max(w, 1e-9)
+                    else:
+                        dv = math.sqrt(qx * qx + qy * qy)
+                    bend = max(bend, dv)
+                keep = bend >= max(s_rel * w, s_abs)
+            if not keep:
+                continue
+            sx = 0.0
+            sy = 0.0
+            nf = 0.0
+            for o in range(s, e):
+                j = o if o < r else o - r
+                if valid[j]:
+                    sx += px[j]
+                    sy += py[j]
+                    if flag[j]:
+                        nf += 1.0
+            nc = max(cnt, 1.0)
+            cx = sx / nc
+            cy = sy / nc
+            cr = max(math.sqrt(cx * cx + cy * cy), 1e-9)
+            push = (math.pi / 4) * min(max(w / 2, rad_min), rad_max)
+            cx = cx + push * cx / cr
+            cy = cy + push * cy / cr
+            f_r[ncl] = math.sqrt(cx * cx + cy * cy)  # the first guess orders the clusters
+            # Fixed-radius circle fit (clustering.fit_circles).
+            gx0 = cx
+            gy0 = cy
+            for _ in range(fit_iters):
+                hxx = 0.0
+                hxy = 0.0
+                hyy = 0.0
+                gx = 0.0
+                gy = 0.0
+                for o in range(s, e):
+                    j = o if o < r else o - r
+                    if not valid[j]:
+                        continue
+                    dx = px[j] - cx
+                    dy = py[j] - cy
+                    nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+                    ux = dx / nrm
+                    uy = dy / nrm
+                    res = nrm - rho
+                    hxx += ux * ux
+                    hxy += ux * uy
+                    hyy += uy * uy
+                    gx += ux * res
+                    gy += uy * res
+                hxx += 1e-6
+                hyy += 1e-6
+                det = hxx * hyy - hxy * hxy
+                cx = cx + (hyy * gx - hxy * gy) / det
+                cy = cy + (hxx * gy - hxy * gx) / det
+            mx = gx0 - cx
+            my = gy0 - cy
+            if not (math.sqrt(mx * mx + my * my) <= rho):  # diverged (or NaN): keep the guess
+                cx = gx0
+                cy = gy0
+            f_x[ncl] = cx
+            f_y[ncl] = cy
+            f_fr[ncl] = math.sqrt(cx * cx + cy * cy)
+            f_fl[ncl] = nf / nc
+            ncl += 1
+        # Nearest first, stable among equal ranges (scan order): an insertion sort, as there are a few
+        # kept clusters per scan and np.argsort would allocate.
+        for t in range(ncl):
+            i = t
+            key = f_r[t]
+            while i > 0 and f_r[order[i - 1]] > key:
+                order[i] = order[i - 1]
+                i -= 1
+            order[i] = t
         nk = min(ncl, kmax)
         for t in range(nk):
             i = order[t]
@@ -318,9 +345,9 @@ if AVAILABLE:
         live = np.empty(m, dtype=np.int64)
         nr = scan.shape[1]
         wf = np.empty((8, nr))
-        wb = np.empty((3, nr), dtype=np.bool_)
+        wb = np.empty((2, nr), dtype=np.bool_)
         cst = np.empty(kmax, dtype=np.bool_)
-        wi = np.empty(nr, dtype=np.int64)
+        wi = np.empty((4, nr + 1), dtype=np.int64)
         zx = np.empty(kmax)
         zy = np.empty(kmax)
         rv = np.empty(kmax)

@@ -1,0 +1,44 @@
+"""The tracker-overhead benchmark (dugmr.perception.bench) measures what it says: paired envs on identical
+trajectories, and an outputs-only stand-in with the tracker's exact output schema."""
+
+from __future__ import annotations
+
+import torch
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from dugmr import make_env
+from dugmr.perception import Tracker, TrackerCore
+from dugmr.perception.bench import _Actions, _OutputsOnly, _time_block, measure_tracker_overhead
+
+_ORIGINAL_STEP = TrackerCore.step
+
+
+def test_seeded_actions_give_the_bare_and_the_tracked_env_the_same_episodes():
+    bare = make_env(4, seed=5)
+    tracked = TransformedEnv(make_env(4, seed=5), Tracker())
+    tb, tt = bare.reset(), tracked.reset()
+    *_, tb = _time_block(bare, tb, 40, _Actions(bare, 1))
+    *_, tt = _time_block(tracked, tt, 40, _Actions(tracked, 1))
+    assert torch.equal(tb["odom"], tt["odom"]) and torch.equal(tb["scan"], tt["scan"])
+    assert "tracks" in tt.keys() and "tracks" not in tb.keys()
+
+
+def test_outputs_only_stand_in_has_the_tracker_schema():
+    real = TransformedEnv(make_env(3, seed=0), Tracker())
+    fake = TransformedEnv(make_env(3, seed=0), _OutputsOnly())
+    check_env_specs(fake)
+    a, b = real.rollout(3)["next", "tracks"], fake.rollout(3)["next", "tracks"]
+    assert sorted(a.keys()) == sorted(b.keys())
+    for k in a.keys():
+        assert a[k].shape == b[k].shape and a[k].dtype == b[k].dtype, k
+    assert not b["valid"].any()
+
+
+def test_measure_tracker_overhead_reports_every_part():
+    row = measure_tracker_overhead(num_envs=2, steps=3, warmup=2, repeats=2, world="default")
+    for k in ("ms_bare", "ms_tracked", "overhead_ms", "outputs_only_ms", "core_ms", "cpu_overhead_ms"):
+        assert isinstance(row[k], float), k
+    assert row["core_ms"] > 0  # the clock saw the tracker step
+    assert TrackerCore.step is _ORIGINAL_STEP  # and let go of it
+    assert len(row["blocks_bare"]) == 2

@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> None:
         for b in args.tracker_overhead or [64]:
             row = measure_tracker_overhead(num_envs=b, torch_threads=args.torch_threads, world=args.world)
             overhead.append(row)
-            print("\nTracker overhead (median of paired block differences on identical trajectories, bare vs tracked env):")
+            print("\nTracker overhead (median of paired block differences, identical trajectories):")
             print(table(row))
     print(env_speed.machine())
     if args.json:

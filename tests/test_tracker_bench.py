@@ -3,6 +3,7 @@ trajectories, and an outputs-only stand-in with the tracker's exact output schem
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
@@ -42,3 +43,19 @@ def test_measure_tracker_overhead_reports_every_part():
     assert row["core_ms"] > 0  # the clock saw the tracker step
     assert TrackerCore.step is _ORIGINAL_STEP  # and let go of it
     assert len(row["blocks_bare"]) == 2
+
+
+def test_kernel_benchmark_records_and_replays_a_rollout():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_tracker_kernel.py"
+    spec = importlib.util.spec_from_file_location("bench_tracker_kernel", path)
+    assert spec is not None and spec.loader is not None
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    rec = script.record(num_envs=3, steps=6, seed=0)
+    assert rec["scan"].shape == (7, 3, 360) and rec["odom"].shape == (7, 3, 5) and rec["done"].shape == (7, 3)
+    again = script.record(num_envs=3, steps=6, seed=0)
+    assert torch.equal(rec["scan"], again["scan"])  # seeded: both trees replay the same scans
+    assert script.replay(rec, None) > 0 and script.replay(rec, np.zeros(16)) > 0

@@ -57,46 +57,37 @@ def _time_block(env: Any, td: Any, steps: int, actions: Any = None) -> tuple[flo
 
 
 class _OutputsOnly(Tracker):
-    """The tracker's key schema and handling, with freshly allocated empty outputs instead of tracking."""
+    """The tracker's key schema and handling, with freshly allocated zero outputs instead of tracking."""
 
-    def _empty(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
-        b, m = td.batch_size[0], self.cfg.max_tracks
-        return {
-            "mean": torch.zeros(b, m, 4), "cov": torch.zeros(b, m, 4, 4), "valid": torch.zeros(b, m, dtype=torch.bool),
-            "id": torch.full((b, m), -1), "age": torch.zeros(b, m), "hits": torch.zeros(b, m, dtype=torch.int64),
-            "confirmed": torch.zeros(b, m, dtype=torch.bool), "mean_odom": torch.zeros(b, m, 4),
-        }
+    _template: dict[str, torch.Tensor] | None = None
+
+    def _empty(self) -> dict[str, torch.Tensor]:
+        if self._template is None:  # the schema the tracker declares (``parent`` is the env before it)
+            spec = self.transform_observation_spec(self.parent.full_observation_spec.clone())
+            self._template = dict(spec[self.out_key].zero().items())
+        return {k: torch.zeros_like(v) for k, v in self._template.items()}
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._write(next_tensordict, self._empty(next_tensordict))
+        return self._write(next_tensordict, self._empty())
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        return self._write(tensordict_reset, self._empty(tensordict_reset))
+        return self._write(tensordict_reset, self._empty())
 
 
-class _Clock:
-    """Seconds spent inside ``TrackerCore.step``, per core (wraps the method while measuring)."""
+def _clock(core: TrackerCore) -> list[float]:
+    """Wrap this ``core``'s ``step`` so that it adds its seconds to the returned one-element list."""
+    spent = [0.0]
+    step = core.step
 
-    def __init__(self) -> None:
-        self.seconds: dict[int, float] = {}
-        self._orig = TrackerCore.step
-        clock = self
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return step(*args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - t0
 
-        def step(core: TrackerCore, *args: Any, **kwargs: Any) -> Any:
-            t0 = time.perf_counter()
-            try:
-                return clock._orig(core, *args, **kwargs)
-            finally:
-                clock.seconds[id(core)] = clock.seconds.get(id(core), 0.0) + time.perf_counter() - t0
-
-        self._step = step
-
-    def __enter__(self) -> _Clock:
-        TrackerCore.step = self._step  # type: ignore[method-assign,assignment]
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        TrackerCore.step = self._orig  # type: ignore[method-assign]
+    core.step = timed  # type: ignore[method-assign]
+    return spent
 
 
 def measure_tracker_overhead(
@@ -151,20 +142,19 @@ def measure_tracker_overhead(
     torch.set_num_threads(torch_threads)
     wall: dict[str, list[float]] = {k: [] for k in envs}
     cpu: dict[str, list[float]] = {k: [] for k in envs}
-    with _Clock() as clock:
-        for rep in range(repeats + 1):
-            for k, env in envs.items():
-                ms, cms, tds[k] = _time_block(env, tds[k], warmup if rep == 0 else steps, acts[k])
-                if rep == 0:  # warm-up: not timed, and not clocked
-                    clock.seconds.clear()
-                else:
-                    wall[k].append(ms)
-                    cpu[k].append(cms)
+    core_seconds = _clock(envs["tracked"].transform.core)
+    for rep in range(repeats + 1):
+        for k, env in envs.items():
+            ms, cms, tds[k] = _time_block(env, tds[k], warmup if rep == 0 else steps, acts[k])
+            if rep == 0:  # warm-up: not timed, and not clocked
+                core_seconds[0] = 0.0
+            else:
+                wall[k].append(ms)
+                cpu[k].append(cms)
 
     def paired(k: str, times: dict[str, list[float]]) -> float:
         return statistics.median([t - b for t, b in zip(times[k], times["bare"], strict=True)])
 
-    core = envs["tracked"].transform.core
 
     return {
         "num_envs": num_envs,
@@ -176,7 +166,7 @@ def measure_tracker_overhead(
         "ms_tracked": statistics.median(wall["tracked"]),
         "overhead_ms": paired("tracked", wall),
         "outputs_only_ms": paired("outputs_only", wall),
-        "core_ms": 1000 * clock.seconds.get(id(core), 0.0) / (repeats * steps),
+        "core_ms": 1000 * core_seconds[0] / (repeats * steps),
         "cpu_overhead_ms": paired("tracked", cpu),
         "blocks_bare": wall["bare"],
         "blocks_tracked": wall["tracked"],

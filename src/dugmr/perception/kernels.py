@@ -107,7 +107,7 @@ if AVAILABLE:
         """Static-map update and clusters of one scan into the K slots ``c_*`` (nearest first).
 
         Returns the number of clusters kept. ``c_frac`` receives the fraction of each kept cluster's returns
-        in cells flagged static. ``wf`` [8, R] float, ``wb`` [2, R] bool and ``wi`` [4, R + 1] int are scratch
+        in cells flagged static. ``wf`` [8, R] float, ``wb`` [2, R] bool and ``wi`` [5, R + 1] int are scratch
         buffers (allocated once per batch, not per scan).
 
         Four passes over the beams, each with little branching (a mispredicted branch per beam cost more
@@ -137,6 +137,7 @@ if AVAILABLE:
         n_before = wi[1]  # valid beams before each beam; [R] holds the total
         starts = wi[2]  # cluster starts in scan order, from index 1 (index 0 takes the first valid beam)
         order = wi[3]
+        members = wi[4]  # the valid beams of the cluster at hand, in scan order from its start
         ox = np.float64(pose[0])
         oy = np.float64(pose[1])
         for k in range(c_valid.shape[0]):
@@ -225,13 +226,18 @@ if AVAILABLE:
             ex = px[last] - ax
             ey = py[last] - ay
             w = math.sqrt(ex * ex + ey * ey)
-            keep = cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w
-            if keep and w >= s_minw:  # the curvature test, only where it applies (walls skip it)
+            if not (cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w):
+                continue
+            nm = 0
+            for o in range(s, e):  # round the ring, skipping the invalid beams a cluster may bridge
+                j = o if o < r else o - r
+                if valid[j]:
+                    members[nm] = j
+                    nm += 1
+            if w >= s_minw:  # the curvature test, only where it applies (walls skip it)
                 bend = 0.0
-                for o in range(s, e):
-                    j = o if o < r else o - r
-                    if not valid[j]:
-                        continue
+                for t in range(nm):
+                    j = members[t]
                     qx = px[j] - ax
                     qy = py[j] - ay
                     if w > 1e-9:
@@ -239,19 +245,17 @@ if AVAILABLE:
                     else:
                         dv = math.sqrt(qx * qx + qy * qy)
                     bend = max(bend, dv)
-                keep = bend >= max(s_rel * w, s_abs)
-            if not keep:
-                continue
+                if not bend >= max(s_rel * w, s_abs):
+                    continue
             sx = 0.0
             sy = 0.0
             nf = 0.0
-            for o in range(s, e):
-                j = o if o < r else o - r
-                if valid[j]:
-                    sx += px[j]
-                    sy += py[j]
-                    if flag[j]:
-                        nf += 1.0
+            for t in range(nm):
+                j = members[t]
+                sx += px[j]
+                sy += py[j]
+                if flag[j]:
+                    nf += 1.0
             nc = max(cnt, 1.0)
             cx = sx / nc
             cy = sy / nc
@@ -269,10 +273,8 @@ if AVAILABLE:
                 hyy = 0.0
                 gx = 0.0
                 gy = 0.0
-                for o in range(s, e):
-                    j = o if o < r else o - r
-                    if not valid[j]:
-                        continue
+                for t in range(nm):
+                    j = members[t]
                     dx = px[j] - cx
                     dy = py[j] - cy
                     nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
@@ -347,7 +349,7 @@ if AVAILABLE:
         wf = np.empty((8, nr))
         wb = np.empty((2, nr), dtype=np.bool_)
         cst = np.empty(kmax, dtype=np.bool_)
-        wi = np.empty((4, nr + 1), dtype=np.int64)
+        wi = np.empty((5, nr + 1), dtype=np.int64)
         zx = np.empty(kmax)
         zy = np.empty(kmax)
         rv = np.empty(kmax)

@@ -37,9 +37,13 @@ def test_outputs_only_stand_in_has_the_tracker_schema():
 
 
 def test_measure_tracker_overhead_reports_every_part():
-    row = measure_tracker_overhead(num_envs=2, steps=3, warmup=2, repeats=2, world="default")
-    for k in ("ms_bare", "ms_tracked", "overhead_ms", "outputs_only_ms", "core_ms", "cpu_overhead_ms"):
+    # overlap off: every step goes through TrackerCore.step on the main thread, where the clock is
+    row = measure_tracker_overhead(num_envs=2, steps=3, warmup=2, repeats=2, world="default",
+                                   tracker={"overlap": False})
+    for k in ("ms_bare", "ms_tracked", "overhead_ms", "serial_overhead_ms", "outputs_only_ms", "core_ms",
+              "cpu_overhead_ms", "helper_share"):
         assert isinstance(row[k], float), k
+    assert row["helper_share"] == 0.0 and row["overlap"].startswith("off")
     assert row["core_ms"] > 0  # the clock saw the tracker step
     assert TrackerCore.step is _ORIGINAL_STEP  # and let go of it
     assert len(row["blocks_bare"]) == 2

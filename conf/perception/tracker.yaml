@@ -9,6 +9,8 @@ num_beams: 360
 range_max: 8.0
 dt: 0.1
 backend: auto
+# track each scan on a second core while the simulator casts the next ones (same results; see config.py)
+overlap: true
 clustering:
   lambda_deg: 20.0
   sigma_r: 0.02

@@ -7,10 +7,13 @@ block ``i`` of the others: a difference is the tracker alone, not a different nu
 timed in alternating blocks so that load from other processes on a shared machine falls on all alike; an
 overhead is the median over blocks of the paired difference in milliseconds per batched step.
 
-Besides the tracked env, the same blocks time an ``outputs only`` transform that writes the tracker's eight
-output tensors without computing them: the part of the overhead that is TorchRL and TensorDict handling a
-transform and its outputs, which no kernel speed removes. The time spent inside :meth:`TrackerCore.step`
-(the kernel and its Python) is also clocked directly.
+The tracked env runs the default configuration: where it can (``TrackerConfig.overlap``, see
+:mod:`dugmr.perception.overlap`) the tracker works on a helper thread while the simulator ray-casts. The
+same blocks also time the tracker with ``overlap=False`` (all of it on the main thread, after the ray
+casting), and an ``outputs only`` transform that writes the tracker's eight output tensors without computing
+them: the part of the overhead that is TorchRL and TensorDict handling a transform and its outputs, which no
+kernel speed removes. The time spent inside :meth:`TrackerCore.step` on the main thread (the serial path:
+resets, and every step where the overlap is off) is also clocked directly.
 
     from dugmr.perception.bench import measure_tracker_overhead
     print(measure_tracker_overhead(num_envs=64))
@@ -115,10 +118,12 @@ def measure_tracker_overhead(
 
     Returns:
         ``ms_bare``, ``ms_tracked`` (medians of wall-clock ms per step), ``overhead_ms`` (median paired
-        difference), ``outputs_only_ms`` (the same for writing the outputs without tracking), ``core_ms``
-        (time inside ``TrackerCore.step`` per batched step, resets included), ``cpu_overhead_ms`` (the paired
-        difference in process CPU time, which leaves out waits for a core), the per-block lists, and the
-        settings.
+        difference), ``serial_overhead_ms`` (the same with ``overlap=False``), ``outputs_only_ms`` (the same
+        for writing the outputs without tracking), ``core_ms`` (time inside ``TrackerCore.step`` on the main
+        thread per batched step, resets included), ``cpu_overhead_ms`` (the paired difference in process CPU
+        time, both threads, which leaves out waits for a core), ``overlap`` (the tracker's
+        ``overlap_status``), ``helper_share`` (the fraction of environment steps the helper thread tracked),
+        the per-block lists, and the settings.
     """
     torch.set_num_threads(torch_threads)
     from torchrl.envs import TransformedEnv
@@ -135,6 +140,7 @@ def measure_tracker_overhead(
     envs = {
         "bare": env_with(),
         "tracked": env_with(Tracker(tracker)),
+        "serial": env_with(Tracker({**dict(tracker or {}), "overlap": False})),
         "outputs_only": env_with(_OutputsOnly(tracker)),
     }
     tds = {k: e.reset() for k, e in envs.items()}
@@ -156,6 +162,8 @@ def measure_tracker_overhead(
         return statistics.median([t - b for t, b in zip(times[k], times["bare"], strict=True)])
 
 
+    tracked = envs["tracked"].transform
+    ov = tracked._overlap
     return {
         "num_envs": num_envs,
         "steps_per_block": steps,
@@ -165,9 +173,12 @@ def measure_tracker_overhead(
         "ms_bare": statistics.median(wall["bare"]),
         "ms_tracked": statistics.median(wall["tracked"]),
         "overhead_ms": paired("tracked", wall),
+        "serial_overhead_ms": paired("serial", wall),
         "outputs_only_ms": paired("outputs_only", wall),
         "core_ms": 1000 * core_seconds[0] / (repeats * steps),
         "cpu_overhead_ms": paired("tracked", cpu),
+        "overlap": tracked.overlap_status,
+        "helper_share": (ov.helper_envs / max(ov.steps * num_envs, 1)) if ov is not None else 0.0,
         "blocks_bare": wall["bare"],
         "blocks_tracked": wall["tracked"],
     }
@@ -176,9 +187,12 @@ def measure_tracker_overhead(
 def table(row: Mapping[str, Any]) -> str:
     """Markdown rows for ``scripts/bench_env.py``'s tracker column."""
     return (
-        "| B | bare ms / step | with Tracker ms / step | tracker overhead ms / step | in TrackerCore.step "
-        "ms / step | outputs-only transform ms / step | overhead, CPU time |\n"
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+        "| B | bare ms / step | with Tracker ms / step | tracker overhead ms / step | overhead with "
+        "overlap=False | outputs-only transform | in TrackerCore.step (main thread) | overhead, CPU time "
+        "(both threads) | helper thread's share |\n"
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
         f"| {row['num_envs']} | {row['ms_bare']:.2f} | {row['ms_tracked']:.2f} | {row['overhead_ms']:.3f} | "
-        f"{row['core_ms']:.3f} | {row['outputs_only_ms']:.3f} | {row['cpu_overhead_ms']:.3f} |"
+        f"{row['serial_overhead_ms']:.3f} | {row['outputs_only_ms']:.3f} | {row['core_ms']:.3f} | "
+        f"{row['cpu_overhead_ms']:.3f} | {100 * row['helper_share']:.0f} % |\n\n"
+        f"overlap: {row['overlap']}"
     )

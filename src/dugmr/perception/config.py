@@ -212,6 +212,11 @@ class TrackerConfig:
     dt: float = 0.1  # s, prediction step; must equal the env's dt (checked when attached to an env)
     # "auto" = numba on CPU when installed; "torch" = the pure-torch reference (any device).
     backend: Literal["auto", "torch", "numba"] = "auto"
+    # Track each environment's scan on a second core while the simulator ray-casts the next ones
+    # (dugmr.perception.overlap): the same results, bit for bit. Used only where it can be (numba
+    # backend, serial kernels, 2 CPUs and 2 numba threads, the tracker reading the simulator's scan).
+    # Set False when every core is taken already, e.g. one env per core in a multi-process collector.
+    overlap: bool = True
     clustering: ClusterConfig = field(default_factory=ClusterConfig)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     association: AssociationConfig = field(default_factory=AssociationConfig)
@@ -231,6 +236,8 @@ class TrackerConfig:
         check_range("dt", self.dt, 0.0, 1.0, lo_open=True)
         if self.backend not in ("auto", "torch", "numba"):
             raise ConfigError(f"backend={self.backend!r} must be one of auto, torch, numba")
+        if not isinstance(self.overlap, bool):
+            raise ConfigError(f"overlap={self.overlap!r} must be true or false")
         self.clustering.validate()
         self.kalman.validate()
         self.association.validate()

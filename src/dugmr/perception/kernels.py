@@ -321,6 +321,303 @@ if AVAILABLE:
         return nk
 
     @njit(cache=True)
+    def scratch(m, kmax, nr):  # pragma: no cover
+        """The per-thread scratch buffers of :func:`_step_env` (``m`` slots, ``kmax`` clusters, ``nr`` beams)."""
+        return (
+            np.empty((4, 4)), np.empty((m, kmax)), np.empty(m, dtype=np.int64), np.empty(kmax, dtype=np.bool_),
+            np.empty(kmax, dtype=np.bool_), np.empty(m, dtype=np.int64), np.empty((8, nr)),
+            np.empty((2, nr), dtype=np.bool_), np.empty(kmax, dtype=np.bool_), np.empty((5, nr + 1), dtype=np.int64),
+            np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(m, dtype=np.bool_), np.empty((4, 2)),
+            np.empty((4, 4)),
+        )
+
+    @njit(cache=True)
+    def _step_env(  # pragma: no cover
+        b, sc,
+        scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+        smap, c_x, c_y, c_rng, c_frac, c_valid,
+        o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
+    ):
+        """One tracking step of environment ``b`` (``sc``: :func:`scratch`); every output row of ``b`` is
+        written, so the output arrays need no zeroing."""
+        m = alive.shape[1]
+        kmax = c_valid.shape[1]
+        meas_std, meas_pm = fp[_MEAS_STD], fp[_MEAS_STD_PER_M]
+        init_pos, init_vel = fp[_INIT_POS_STD], fp[_INIT_VEL_STD]
+        gate, gate_d, birth_d = fp[_GATE_CHI2], fp[_GATE_MAX_DIST], fp[_BIRTH_MIN_DIST]
+        mov_d, mov_v, mov_chi2 = fp[_MOVING_DIST], fp[_MOVING_SPEED], fp[_MOVING_CHI2]
+        dt, grace = fp[_DT], fp[_MOTION_GRACE]
+        birth_hits, max_miss, req_motion = ip[_BIRTH_HITS], ip[_MAX_MISSES], ip[_REQUIRE_MOTION]
+        map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MISSES], fp[_MAP_FRACTION]
+        tmp, cost, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a = sc
+        if not active[b]:
+            for k in range(kmax):
+                c_valid[b, k] = False
+                c_x[b, k] = 0.0
+                c_y[b, k] = 0.0
+                c_rng[b, k] = math.inf
+                c_frac[b, k] = 0.0
+        else:
+            cyaw = math.cos(np.float64(pose[b, 2]))
+            syaw = math.sin(np.float64(pose[b, 2]))
+            now = tick[b] + 1
+            tick[b] = now
+            nk = _cluster_one(
+                scan[b], cos, sin, factors, fp, ip, c_x[b], c_y[b], c_rng[b], c_frac[b], c_valid[b], wf, wb, wi,
+                pose[b], cyaw, syaw, now, smap[b],
+            )
+            for k in range(kmax):
+                cst[k] = map_on != 0 and c_valid[b, k] and c_frac[b, k] >= sfrac
+            # Cluster centres in the odometry frame (the robot-frame ones are returned for inspection).
+            for k in range(kmax):
+                zx[k] = pose[b, 0] + cyaw * c_x[b, k] - syaw * c_y[b, k]
+                zy[k] = pose[b, 1] + syaw * c_x[b, k] + cyaw * c_y[b, k]
+                rr = c_rng[b, k] if math.isfinite(c_rng[b, k]) else 0.0
+                sd = meas_std + meas_pm * rr
+                rv[k] = sd * sd
+            # Predict the live tracks (empty slots stay at mean 0, covariance I, as in the reference).
+            na = 0
+            for i in range(m):
+                if not alive[b, i]:
+                    continue
+                live[na] = i
+                na += 1
+                age[b, i] += 1
+                # x <- F x, P <- F P F^T + Q, written out for F = [[I, dt I], [0, I]].
+                xi = x[b, i]
+                xi[0] += dt * xi[2]
+                xi[1] += dt * xi[3]
+                pi = p[b, i]
+                for c_ in range(4):
+                    pi[0, c_] += dt * pi[2, c_]
+                    pi[1, c_] += dt * pi[3, c_]
+                for r_ in range(4):
+                    pi[r_, 0] += dt * pi[r_, 2]
+                    pi[r_, 1] += dt * pi[r_, 3]
+                    for c_ in range(4):
+                        pi[r_, c_] += qmat[r_, c_]
+            # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots).
+            for ii in range(na):
+                i = live[ii]
+                for k in range(nk):
+                    cost[ii, k] = math.inf
+                    y0 = zx[k] - x[b, i, 0]
+                    y1 = zy[k] - x[b, i, 1]
+                    s00 = p[b, i, 0, 0] + rv[k]
+                    s01 = p[b, i, 0, 1]
+                    s10 = p[b, i, 1, 0]
+                    s11 = p[b, i, 1, 1] + rv[k]
+                    det = s00 * s11 - s01 * s10
+                    d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
+                    if d2 <= gate and math.sqrt(y0 * y0 + y1 * y1) <= gate_d:
+                        cost[ii, k] = d2
+            # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair.
+            for i in range(m):
+                assign[i] = -1
+            for _ in range(min(na, nk)):
+                best = math.inf
+                bi = -1
+                bk = -1
+                for ii in range(na):
+                    for k in range(nk):
+                        if cost[ii, k] < best:
+                            best = cost[ii, k]
+                            bi = ii
+                            bk = k
+                if bi < 0:
+                    break
+                assign[live[bi]] = bk
+                for k in range(nk):
+                    cost[bi, k] = math.inf
+                for ii in range(na):
+                    cost[ii, bk] = math.inf
+            # Update and life cycle.
+            for k in range(kmax):
+                used[k] = False
+            for i in range(m):
+                k = assign[i]
+                matched = k >= 0
+                if matched:
+                    used[k] = True
+                    pi = p[b, i]
+                    s00 = pi[0, 0] + rv[k]
+                    s01 = pi[0, 1]
+                    s10 = pi[1, 0]
+                    s11 = pi[1, 1] + rv[k]
+                    det = s00 * s11 - s01 * s10
+                    i00 = s11 / det
+                    i01 = -s01 / det
+                    i10 = -s10 / det
+                    i11 = s00 / det
+                    for r_ in range(4):
+                        kg[r_, 0] = pi[r_, 0] * i00 + pi[r_, 1] * i10
+                        kg[r_, 1] = pi[r_, 0] * i01 + pi[r_, 1] * i11
+                    y0 = zx[k] - x[b, i, 0]
+                    y1 = zy[k] - x[b, i, 1]
+                    for r_ in range(4):
+                        x[b, i, r_] += kg[r_, 0] * y0 + kg[r_, 1] * y1
+                    for r_ in range(4):
+                        for c_ in range(4):
+                            a[r_, c_] = 1.0 if r_ == c_ else 0.0
+                        a[r_, 0] -= kg[r_, 0]
+                        a[r_, 1] -= kg[r_, 1]
+                    for r_ in range(4):
+                        for c_ in range(4):
+                            s = 0.0
+                            for t in range(4):
+                                s += a[r_, t] * pi[t, c_]
+                            tmp[r_, c_] = s
+                    for r_ in range(4):
+                        for c_ in range(4):
+                            s = 0.0
+                            for t in range(4):
+                                s += tmp[r_, t] * a[c_, t]
+                            pi[r_, c_] = s + rv[k] * (kg[r_, 0] * kg[c_, 0] + kg[r_, 1] * kg[c_, 1])
+                was_alive = alive[b, i]
+                hits[b, i] += 1 if matched else 0
+                if matched:
+                    streak[b, i] += 1
+                    misses[b, i] = 0
+                else:
+                    streak[b, i] = 0
+                    misses[b, i] += 1 if was_alive else 0
+                conf = confirmed[b, i] or (matched and streak[b, i] >= birth_hits)
+                confirmed[b, i] = conf
+                keep[i] = was_alive and (matched or (conf and misses[b, i] < max_miss))
+                if matched:
+                    static[b, i] = cst[k]
+                if matched and conf and not moving[b, i] and not cst[k]:
+                    dx = x[b, i, 0] - birth[b, i, 0]
+                    dy = x[b, i, 1] - birth[b, i, 1]
+                    vx = x[b, i, 2]
+                    vy = x[b, i, 3]
+                    pv = p[b, i]
+                    det = pv[2, 2] * pv[3, 3] - pv[2, 3] * pv[3, 2]
+                    sig = (pv[3, 3] * vx * vx - (pv[2, 3] + pv[3, 2]) * vx * vy + pv[2, 2] * vy * vy) / det
+                    if math.sqrt(dx * dx + dy * dy) >= mov_d or (
+                        math.sqrt(vx * vx + vy * vy) >= mov_v and sig >= mov_chi2
+                    ):
+                        moving[b, i] = True
+            # Births into free slots, in cluster order: unassigned clusters far from every kept track
+            # and from every nearer candidate (a split object gives one track).
+            for k in range(kmax):
+                cand[k] = c_valid[b, k] and not used[k]
+                if cand[k]:
+                    for i in range(m):
+                        if keep[i] and math.sqrt((zx[k] - x[b, i, 0]) ** 2 + (zy[k] - x[b, i, 1]) ** 2) < birth_d:
+                            cand[k] = False
+                            break
+            slot = 0
+            for k in range(kmax):
+                if not cand[k]:
+                    continue
+                dup = False
+                for j in range(k):
+                    if cand[j] and math.sqrt((zx[k] - zx[j]) ** 2 + (zy[k] - zy[j]) ** 2) < birth_d:
+                        dup = True
+                        break
+                if dup:
+                    continue
+                while slot < m and keep[slot]:
+                    slot += 1
+                if slot >= m:
+                    break
+                i = slot
+                slot += 1
+                var0 = rv[k] + init_pos * init_pos
+                x[b, i, 0] = zx[k]
+                x[b, i, 1] = zy[k]
+                x[b, i, 2] = 0.0
+                x[b, i, 3] = 0.0
+                for r_ in range(4):
+                    for c_ in range(4):
+                        p[b, i, r_, c_] = 0.0
+                p[b, i, 0, 0] = var0
+                p[b, i, 1, 1] = var0
+                p[b, i, 2, 2] = init_vel * init_vel
+                p[b, i, 3, 3] = init_vel * init_vel
+                keep[i] = True
+                alive[b, i] = True  # marks the newborn for the pass below
+                confirmed[b, i] = birth_hits <= 1
+                moving[b, i] = False
+                hits[b, i] = 1
+                streak[b, i] = 1
+                misses[b, i] = 0
+                age[b, i] = 0
+                tid[b, i] = next_id[b]
+                next_id[b] += 1
+                birth[b, i, 0] = zx[k]
+                birth[b, i, 1] = zy[k]
+                static[b, i] = cst[k]
+            # Clear deleted slots.
+            for i in range(m):
+                if keep[i]:
+                    alive[b, i] = True
+                    continue
+                alive[b, i] = False
+                confirmed[b, i] = False
+                moving[b, i] = False
+                static[b, i] = False
+                hits[b, i] = 0
+                streak[b, i] = 0
+                misses[b, i] = 0
+                age[b, i] = 0
+                tid[b, i] = -1
+                for r_ in range(4):
+                    x[b, i, r_] = 0.0
+                    for c_ in range(4):
+                        p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
+                birth[b, i, 0] = 0.0
+                birth[b, i, 1] = 0.0
+        # Outputs in the robot frame of this scan (every environment, stepped or not).
+        cyaw = math.cos(np.float64(pose[b, 2]))
+        syaw = math.sin(np.float64(pose[b, 2]))
+        for i in range(m):
+            young = age[b, i] * dt < grace and not static[b, i] and misses[b, i] <= unproven_miss
+            ok = alive[b, i] and confirmed[b, i] and (moving[b, i] or req_motion == 0 or young)
+            o_valid[b, i] = ok
+            o_conf[b, i] = alive[b, i] and confirmed[b, i]
+            if not ok:  # mean 0, covariance I, id -1 (the reference's empty slot)
+                for r_ in range(4):
+                    o_mean[b, i, r_] = 0.0
+                    o_odom[b, i, r_] = 0.0
+                    for c_ in range(4):
+                        o_cov[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
+                o_id[b, i] = -1
+                o_age[b, i] = 0.0
+                o_hits[b, i] = 0
+                continue
+            dx = x[b, i, 0] - pose[b, 0]
+            dy = x[b, i, 1] - pose[b, 1]
+            vx = x[b, i, 2]
+            vy = x[b, i, 3]
+            o_mean[b, i, 0] = cyaw * dx + syaw * dy
+            o_mean[b, i, 1] = -syaw * dx + cyaw * dy
+            o_mean[b, i, 2] = cyaw * vx + syaw * vy
+            o_mean[b, i, 3] = -syaw * vx + cyaw * vy
+            for r_ in range(4):
+                o_odom[b, i, r_] = x[b, i, r_]
+            # T P T^T with T = blockdiag(R(-yaw), R(-yaw)): each 2x2 block B becomes R B R^T.
+            for r0 in range(0, 4, 2):
+                for c0 in range(0, 4, 2):
+                    b00 = p[b, i, r0, c0]
+                    b01 = p[b, i, r0, c0 + 1]
+                    b10 = p[b, i, r0 + 1, c0]
+                    b11 = p[b, i, r0 + 1, c0 + 1]
+                    t00 = cyaw * b00 + syaw * b10  # R B
+                    t01 = cyaw * b01 + syaw * b11
+                    t10 = -syaw * b00 + cyaw * b10
+                    t11 = -syaw * b01 + cyaw * b11
+                    o_cov[b, i, r0, c0] = t00 * cyaw + t01 * syaw  # (R B) R^T
+                    o_cov[b, i, r0, c0 + 1] = -t00 * syaw + t01 * cyaw
+                    o_cov[b, i, r0 + 1, c0] = t10 * cyaw + t11 * syaw
+                    o_cov[b, i, r0 + 1, c0 + 1] = -t10 * syaw + t11 * cyaw
+            o_id[b, i] = tid[b, i]
+            o_age[b, i] = age[b, i] * dt
+            o_hits[b, i] = hits[b, i]
+
+    @njit(cache=True)
     def _step_kernel(  # pragma: no cover
         first, stride,
         scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
@@ -330,294 +627,15 @@ if AVAILABLE:
     ):
         """Environments ``first, first + stride, ...`` (a parallel caller can split the batch); scratch
         buffers are allocated once per call."""
-        n_env, m = alive.shape
-        kmax = c_valid.shape[1]
-        meas_std, meas_pm = fp[_MEAS_STD], fp[_MEAS_STD_PER_M]
-        init_pos, init_vel = fp[_INIT_POS_STD], fp[_INIT_VEL_STD]
-        gate, gate_d, birth_d = fp[_GATE_CHI2], fp[_GATE_MAX_DIST], fp[_BIRTH_MIN_DIST]
-        mov_d, mov_v, mov_chi2 = fp[_MOVING_DIST], fp[_MOVING_SPEED], fp[_MOVING_CHI2]
-        dt, grace = fp[_DT], fp[_MOTION_GRACE]
-        birth_hits, max_miss, req_motion = ip[_BIRTH_HITS], ip[_MAX_MISSES], ip[_REQUIRE_MOTION]
-        map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MISSES], fp[_MAP_FRACTION]
-        tmp = np.empty((4, 4))
-        cost = np.empty((m, kmax))
-        assign = np.empty(m, dtype=np.int64)
-        used = np.empty(kmax, dtype=np.bool_)
-        cand = np.empty(kmax, dtype=np.bool_)
-        live = np.empty(m, dtype=np.int64)
-        nr = scan.shape[1]
-        wf = np.empty((8, nr))
-        wb = np.empty((2, nr), dtype=np.bool_)
-        cst = np.empty(kmax, dtype=np.bool_)
-        wi = np.empty((5, nr + 1), dtype=np.int64)
-        zx = np.empty(kmax)
-        zy = np.empty(kmax)
-        rv = np.empty(kmax)
-        keep = np.empty(m, dtype=np.bool_)
-        kg = np.empty((4, 2))
-        a = np.empty((4, 4))
-        for b in range(first, n_env, stride):
-            if not active[b]:
-                for k in range(kmax):
-                    c_valid[b, k] = False
-                    c_x[b, k] = 0.0
-                    c_y[b, k] = 0.0
-                    c_rng[b, k] = math.inf
-                    c_frac[b, k] = 0.0
-            else:
-                cyaw = math.cos(np.float64(pose[b, 2]))
-                syaw = math.sin(np.float64(pose[b, 2]))
-                now = tick[b] + 1
-                tick[b] = now
-                nk = _cluster_one(
-                    scan[b], cos, sin, factors, fp, ip, c_x[b], c_y[b], c_rng[b], c_frac[b], c_valid[b], wf, wb, wi,
-                    pose[b], cyaw, syaw, now, smap[b],
-                )
-                for k in range(kmax):
-                    cst[k] = map_on != 0 and c_valid[b, k] and c_frac[b, k] >= sfrac
-                # Cluster centres in the odometry frame (the robot-frame ones are returned for inspection).
-                for k in range(kmax):
-                    zx[k] = pose[b, 0] + cyaw * c_x[b, k] - syaw * c_y[b, k]
-                    zy[k] = pose[b, 1] + syaw * c_x[b, k] + cyaw * c_y[b, k]
-                    rr = c_rng[b, k] if math.isfinite(c_rng[b, k]) else 0.0
-                    sd = meas_std + meas_pm * rr
-                    rv[k] = sd * sd
-                # Predict the live tracks (empty slots stay at mean 0, covariance I, as in the reference).
-                na = 0
-                for i in range(m):
-                    if not alive[b, i]:
-                        continue
-                    live[na] = i
-                    na += 1
-                    age[b, i] += 1
-                    # x <- F x, P <- F P F^T + Q, written out for F = [[I, dt I], [0, I]].
-                    xi = x[b, i]
-                    xi[0] += dt * xi[2]
-                    xi[1] += dt * xi[3]
-                    pi = p[b, i]
-                    for c_ in range(4):
-                        pi[0, c_] += dt * pi[2, c_]
-                        pi[1, c_] += dt * pi[3, c_]
-                    for r_ in range(4):
-                        pi[r_, 0] += dt * pi[r_, 2]
-                        pi[r_, 1] += dt * pi[r_, 3]
-                        for c_ in range(4):
-                            pi[r_, c_] += qmat[r_, c_]
-                # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots).
-                for ii in range(na):
-                    i = live[ii]
-                    for k in range(nk):
-                        cost[ii, k] = math.inf
-                        y0 = zx[k] - x[b, i, 0]
-                        y1 = zy[k] - x[b, i, 1]
-                        s00 = p[b, i, 0, 0] + rv[k]
-                        s01 = p[b, i, 0, 1]
-                        s10 = p[b, i, 1, 0]
-                        s11 = p[b, i, 1, 1] + rv[k]
-                        det = s00 * s11 - s01 * s10
-                        d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
-                        if d2 <= gate and math.sqrt(y0 * y0 + y1 * y1) <= gate_d:
-                            cost[ii, k] = d2
-                # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair.
-                for i in range(m):
-                    assign[i] = -1
-                for _ in range(min(na, nk)):
-                    best = math.inf
-                    bi = -1
-                    bk = -1
-                    for ii in range(na):
-                        for k in range(nk):
-                            if cost[ii, k] < best:
-                                best = cost[ii, k]
-                                bi = ii
-                                bk = k
-                    if bi < 0:
-                        break
-                    assign[live[bi]] = bk
-                    for k in range(nk):
-                        cost[bi, k] = math.inf
-                    for ii in range(na):
-                        cost[ii, bk] = math.inf
-                # Update and life cycle.
-                for k in range(kmax):
-                    used[k] = False
-                for i in range(m):
-                    k = assign[i]
-                    matched = k >= 0
-                    if matched:
-                        used[k] = True
-                        pi = p[b, i]
-                        s00 = pi[0, 0] + rv[k]
-                        s01 = pi[0, 1]
-                        s10 = pi[1, 0]
-                        s11 = pi[1, 1] + rv[k]
-                        det = s00 * s11 - s01 * s10
-                        i00 = s11 / det
-                        i01 = -s01 / det
-                        i10 = -s10 / det
-                        i11 = s00 / det
-                        for r_ in range(4):
-                            kg[r_, 0] = pi[r_, 0] * i00 + pi[r_, 1] * i10
-                            kg[r_, 1] = pi[r_, 0] * i01 + pi[r_, 1] * i11
-                        y0 = zx[k] - x[b, i, 0]
-                        y1 = zy[k] - x[b, i, 1]
-                        for r_ in range(4):
-                            x[b, i, r_] += kg[r_, 0] * y0 + kg[r_, 1] * y1
-                        for r_ in range(4):
-                            for c_ in range(4):
-                                a[r_, c_] = 1.0 if r_ == c_ else 0.0
-                            a[r_, 0] -= kg[r_, 0]
-                            a[r_, 1] -= kg[r_, 1]
-                        for r_ in range(4):
-                            for c_ in range(4):
-                                s = 0.0
-                                for t in range(4):
-                                    s += a[r_, t] * pi[t, c_]
-                                tmp[r_, c_] = s
-                        for r_ in range(4):
-                            for c_ in range(4):
-                                s = 0.0
-                                for t in range(4):
-                                    s += tmp[r_, t] * a[c_, t]
-                                pi[r_, c_] = s + rv[k] * (kg[r_, 0] * kg[c_, 0] + kg[r_, 1] * kg[c_, 1])
-                    was_alive = alive[b, i]
-                    hits[b, i] += 1 if matched else 0
-                    if matched:
-                        streak[b, i] += 1
-                        misses[b, i] = 0
-                    else:
-                        streak[b, i] = 0
-                        misses[b, i] += 1 if was_alive else 0
-                    conf = confirmed[b, i] or (matched and streak[b, i] >= birth_hits)
-                    confirmed[b, i] = conf
-                    keep[i] = was_alive and (matched or (conf and misses[b, i] < max_miss))
-                    if matched:
-                        static[b, i] = cst[k]
-                    if matched and conf and not moving[b, i] and not cst[k]:
-                        dx = x[b, i, 0] - birth[b, i, 0]
-                        dy = x[b, i, 1] - birth[b, i, 1]
-                        vx = x[b, i, 2]
-                        vy = x[b, i, 3]
-                        pv = p[b, i]
-                        det = pv[2, 2] * pv[3, 3] - pv[2, 3] * pv[3, 2]
-                        sig = (pv[3, 3] * vx * vx - (pv[2, 3] + pv[3, 2]) * vx * vy + pv[2, 2] * vy * vy) / det
-                        if math.sqrt(dx * dx + dy * dy) >= mov_d or (
-                            math.sqrt(vx * vx + vy * vy) >= mov_v and sig >= mov_chi2
-                        ):
-                            moving[b, i] = True
-                # Births into free slots, in cluster order: unassigned clusters far from every kept track
-                # and from every nearer candidate (a split object gives one track).
-                for k in range(kmax):
-                    cand[k] = c_valid[b, k] and not used[k]
-                    if cand[k]:
-                        for i in range(m):
-                            if keep[i] and math.sqrt((zx[k] - x[b, i, 0]) ** 2 + (zy[k] - x[b, i, 1]) ** 2) < birth_d:
-                                cand[k] = False
-                                break
-                slot = 0
-                for k in range(kmax):
-                    if not cand[k]:
-                        continue
-                    dup = False
-                    for j in range(k):
-                        if cand[j] and math.sqrt((zx[k] - zx[j]) ** 2 + (zy[k] - zy[j]) ** 2) < birth_d:
-                            dup = True
-                            break
-                    if dup:
-                        continue
-                    while slot < m and keep[slot]:
-                        slot += 1
-                    if slot >= m:
-                        break
-                    i = slot
-                    slot += 1
-                    var0 = rv[k] + init_pos * init_pos
-                    x[b, i, 0] = zx[k]
-                    x[b, i, 1] = zy[k]
-                    x[b, i, 2] = 0.0
-                    x[b, i, 3] = 0.0
-                    for r_ in range(4):
-                        for c_ in range(4):
-                            p[b, i, r_, c_] = 0.0
-                    p[b, i, 0, 0] = var0
-                    p[b, i, 1, 1] = var0
-                    p[b, i, 2, 2] = init_vel * init_vel
-                    p[b, i, 3, 3] = init_vel * init_vel
-                    keep[i] = True
-                    alive[b, i] = True  # marks the newborn for the pass below
-                    confirmed[b, i] = birth_hits <= 1
-                    moving[b, i] = False
-                    hits[b, i] = 1
-                    streak[b, i] = 1
-                    misses[b, i] = 0
-                    age[b, i] = 0
-                    tid[b, i] = next_id[b]
-                    next_id[b] += 1
-                    birth[b, i, 0] = zx[k]
-                    birth[b, i, 1] = zy[k]
-                    static[b, i] = cst[k]
-                # Clear deleted slots.
-                for i in range(m):
-                    if keep[i]:
-                        alive[b, i] = True
-                        continue
-                    alive[b, i] = False
-                    confirmed[b, i] = False
-                    moving[b, i] = False
-                    static[b, i] = False
-                    hits[b, i] = 0
-                    streak[b, i] = 0
-                    misses[b, i] = 0
-                    age[b, i] = 0
-                    tid[b, i] = -1
-                    for r_ in range(4):
-                        x[b, i, r_] = 0.0
-                        for c_ in range(4):
-                            p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
-                    birth[b, i, 0] = 0.0
-                    birth[b, i, 1] = 0.0
-            # Outputs in the robot frame of this scan (every environment, stepped or not).
-            cyaw = math.cos(np.float64(pose[b, 2]))
-            syaw = math.sin(np.float64(pose[b, 2]))
-            for i in range(m):
-                young = age[b, i] * dt < grace and not static[b, i] and misses[b, i] <= unproven_miss
-                ok = alive[b, i] and confirmed[b, i] and (moving[b, i] or req_motion == 0 or young)
-                o_valid[b, i] = ok
-                o_conf[b, i] = alive[b, i] and confirmed[b, i]
-                if not ok:  # outputs start zeroed (step): the identity's diagonal and the id remain
-                    for r_ in range(4):
-                        o_cov[b, i, r_, r_] = 1.0
-                    o_id[b, i] = -1
-                    continue
-                dx = x[b, i, 0] - pose[b, 0]
-                dy = x[b, i, 1] - pose[b, 1]
-                vx = x[b, i, 2]
-                vy = x[b, i, 3]
-                o_mean[b, i, 0] = cyaw * dx + syaw * dy
-                o_mean[b, i, 1] = -syaw * dx + cyaw * dy
-                o_mean[b, i, 2] = cyaw * vx + syaw * vy
-                o_mean[b, i, 3] = -syaw * vx + cyaw * vy
-                for r_ in range(4):
-                    o_odom[b, i, r_] = x[b, i, r_]
-                # T P T^T with T = blockdiag(R(-yaw), R(-yaw)): each 2x2 block B becomes R B R^T.
-                for r0 in range(0, 4, 2):
-                    for c0 in range(0, 4, 2):
-                        b00 = p[b, i, r0, c0]
-                        b01 = p[b, i, r0, c0 + 1]
-                        b10 = p[b, i, r0 + 1, c0]
-                        b11 = p[b, i, r0 + 1, c0 + 1]
-                        t00 = cyaw * b00 + syaw * b10  # R B
-                        t01 = cyaw * b01 + syaw * b11
-                        t10 = -syaw * b00 + cyaw * b10
-                        t11 = -syaw * b01 + cyaw * b11
-                        o_cov[b, i, r0, c0] = t00 * cyaw + t01 * syaw  # (R B) R^T
-                        o_cov[b, i, r0, c0 + 1] = -t00 * syaw + t01 * cyaw
-                        o_cov[b, i, r0 + 1, c0] = t10 * cyaw + t11 * syaw
-                        o_cov[b, i, r0 + 1, c0 + 1] = -t10 * syaw + t11 * cyaw
-                o_id[b, i] = tid[b, i]
-                o_age[b, i] = age[b, i] * dt
-                o_hits[b, i] = hits[b, i]
-
+        sc = scratch(alive.shape[1], c_valid.shape[1], scan.shape[1])
+        for b in range(first, alive.shape[0], stride):
+            _step_env(
+                b, sc,
+                scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+                smap, c_x, c_y, c_rng, c_frac, c_valid,
+                o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
+            )
 
     @njit(parallel=True, cache=True)
     def _step_parallel(  # pragma: no cover
@@ -738,10 +756,21 @@ def step(
     c_valid = np.empty((b, kmax), dtype=np.bool_)
     # One allocation per dtype, split into contiguous blocks (cheaper than eight at small batch sizes).
     n = b * m
-    f = np.zeros(n * 25, dtype=np.float32)  # zeroed: the kernel writes only what differs for empty slots
-    i = np.zeros(n * 2, dtype=np.int64)
-    v = np.empty(n * 2, dtype=np.bool_)
-    out = {
+    out = output_views(np.empty(n * 25, dtype=np.float32), np.empty(n * 2, dtype=np.int64),
+                       np.empty(n * 2, dtype=np.bool_), b, m)  # the kernel writes every element
+    args = (
+        scan_np, cos, sin, factors, pose, act, fmat, qmat, fp, ip, *arrays[5:],
+        c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid, *out.values(),
+    )
+    run_chunked(_step_kernel, _step_parallel, b, *args)
+    return {k: torch.from_numpy(a) for k, a in out.items()}, (c_xyr, c_valid)
+
+
+def output_views(f: np.ndarray, i: np.ndarray, v: np.ndarray, b: int, m: int) -> dict[str, np.ndarray]:
+    """The eight outputs (``Tracker`` key schema, in the kernel's argument order) as views of one float32
+    block ``f`` [25 B M], one int64 block ``i`` [2 B M] and one bool block ``v`` [2 B M]."""
+    n = b * m
+    return {
         "mean": f[: 4 * n].reshape(b, m, 4),
         "cov": f[4 * n : 20 * n].reshape(b, m, 4, 4),
         "valid": v[:n].reshape(b, m),
@@ -751,21 +780,16 @@ def step(
         "confirmed": v[n:].reshape(b, m),
         "mean_odom": f[21 * n :].reshape(b, m, 4),
     }
-    args = (
-        scan_np, cos, sin, factors, pose, act, fmat, qmat, fp, ip, *arrays[5:],
-        c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid, *out.values(),
-    )
-    run_chunked(_step_kernel, _step_parallel, b, *args)
-    return {k: torch.from_numpy(a) for k, a in out.items()}, (c_xyr, c_valid)
 
 
 def clusters_dict(raw: tuple[np.ndarray, np.ndarray]) -> dict[str, torch.Tensor]:
     """The kept clusters returned by :func:`step` as tensors: centre [B, K, 2], range, static_frac, valid [B, K]."""
     c_xyr, c_valid = raw
     c = torch.from_numpy(c_xyr)
+    # Copies: the arrays may be buffers that the next step overwrites (dugmr.perception.overlap).
     return {
-        "centre": torch.stack([c[0], c[1]], dim=-1), "range": c[2], "static_frac": c[3],
-        "valid": torch.from_numpy(c_valid),
+        "centre": torch.stack([c[0], c[1]], dim=-1), "range": c[2].clone(), "static_frac": c[3].clone(),
+        "valid": torch.from_numpy(c_valid.copy()),
     }
 
 

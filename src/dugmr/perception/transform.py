@@ -191,11 +191,17 @@ class Tracker(Transform):
         super().__init__(in_keys=[scan_key, odom_key], out_keys=[(out_key, k) for k in OUTPUT_KEYS])
         self.scan_key, self.odom_key, self.out_key = scan_key, odom_key, out_key
         self.core = TrackerCore(self.cfg)
+        self._overlap: Any = None  # a TrackerOverlap fed by the simulator's step (see _attach_overlap)
+        self.overlap_status = "not attached yet (first reset)"
 
     # --- TorchRL hooks ------------------------------------------------------------------------------
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        out = self.core.step(next_tensordict.get(self.scan_key), next_tensordict.get(self.odom_key))
+        scan = next_tensordict.get(self.scan_key)
+        # The simulator's step may have tracked this very scan already, on a second core.
+        out = None if self._overlap is None else self._overlap.collect(scan)
+        if out is None:
+            out = self.core.step(scan, next_tensordict.get(self.odom_key))
         return self._write(next_tensordict, out)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -211,6 +217,8 @@ class Tracker(Transform):
             mask = mask.reshape(-1).to(torch.bool)
         self.core.reset(mask, batch=b)
         out = self.core.step(scan, odom, active=mask)
+        if self._overlap is None and mask is None:
+            self._attach_overlap(b)
         return self._write(tensordict_reset, out)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -233,6 +241,36 @@ class Tracker(Transform):
         return observation_spec
 
     # --- helpers ------------------------------------------------------------------------------------
+
+    def _attach_overlap(self, batch: int) -> None:
+        """Let the simulator's step run this tracker on a second core (``TrackerConfig.overlap``), where the
+        tracker reads the simulator's own scan and odometry. ``overlap_status`` says what was decided."""
+        from dugmr.perception import overlap
+
+        reason = overlap.usable(self.core, batch)
+        parent = self.parent
+        base = getattr(parent, "base_env", parent)
+        if reason is None and (self.scan_key, self.odom_key) != ("scan", "odom"):
+            reason = "the tracker reads other keys than the simulator's scan and odom"
+        if reason is None and not hasattr(base, "attach_scan_consumer"):
+            reason = f"the base env ({type(base).__name__}) cannot feed scans while it casts them"
+        if reason is None and getattr(base, "_scan_consumer", None) is not None:
+            reason = "the base env feeds another consumer already"
+        if reason is None and parent is not base:
+            before = getattr(parent, "transform", None)
+            for t in getattr(before, "transforms", [before] if before is not None else []):
+                written = {k if isinstance(k, str) else k[0] for k in (t.out_keys or [])}
+                if written & {"scan", "odom"}:
+                    reason = f"{type(t).__name__} before the tracker rewrites the scan or the odometry"
+        if reason is None and base is not None:
+            ov = overlap.TrackerOverlap(self.core, batch)
+            if base.attach_scan_consumer(ov):
+                self._overlap = ov
+                self.overlap_status = "on: the simulator's step tracks each scan row on a helper thread"
+                return
+            ov.close()
+            reason = "the base env's configuration cannot feed scans while it casts them"
+        self.overlap_status = f"off: {reason}"
 
     def _check_parent(self, observation_spec: Composite) -> None:
         """Fail at construction, not mid-rollout, when the env's scan or dt disagree with the config."""

@@ -28,6 +28,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from dugmr import rewards
+from dugmr._numba import parallel_chunks
 from dugmr.sim import geometry, kernels
 from dugmr.sim.config import EnvConfig
 from dugmr.sim.pedestrians import ped_params, step_pedestrians
@@ -80,6 +81,7 @@ class NavEnv(EnvBase):
         )
         self._state: dict[str, torch.Tensor] = {}
         self._obs: dict[str, torch.Tensor] = {}
+        self._scan_consumer: Any = None  # see attach_scan_consumer
         self._make_spec()
         self._set_seed(seed)
 
@@ -258,8 +260,17 @@ class NavEnv(EnvBase):
         s["success"], s["collision"], s["timeout"] = out["flags"].unbind(0)
         for name, term in zip(rewards.NOMINAL_TERMS, out["terms"].unbind(0), strict=True):
             s["r_" + name] = term
-        self._observe(None)
-        return self._output(reset=False)
+        consumer = self._scan_consumer
+        if consumer is None:
+            self._observe(None)
+            return self._output(reset=False)
+        scan = None
+        try:  # the consumer works on the scan rows while they are cast; end() completes (or cancels) it
+            self._observe(None, consumer=consumer)
+            scan = self._obs["scan"]
+            return self._output(reset=False)
+        finally:
+            consumer.end(scan)
 
     # --- sensing ------------------------------------------------------------------------------------
 
@@ -275,9 +286,53 @@ class NavEnv(EnvBase):
             d = torch.minimum(d, dp.amin(dim=-1))
         return d - self.cfg.robot.radius
 
-    def _scan(self, idx: torch.Tensor | None) -> torch.Tensor:
-        """Noisy LiDAR scan for the environments ``idx`` (all when None)."""
+    def attach_scan_consumer(self, consumer: Any) -> bool:
+        """Hand every step's scan to ``consumer`` row by row, while it is cast (None detaches).
+
+        ``consumer`` has ``batch``, ``num_beams``, ``scan`` (a float32 numpy array [B, R] that receives the
+        scan, fresh after each ``begin()``: it becomes the step's scan tensor), ``pose`` (float32 [B, 3],
+        the poses of the scan), ``ctl`` and ``progress_slot`` (``ctl[progress_slot]``, int64, counts the
+        finished rows),
+        ``begin() -> bool`` (called before the ray casting of a step; False skips the consumer for that
+        step) and ``end(scan)`` (called at the end of the step with the scan tensor returned, or None if the
+        step failed): see :class:`dugmr.perception.overlap.TrackerOverlap`.
+        Only steps publish (resets cast as usual), and only on the numba path with float32 scans.
+
+        Returns:
+            Whether it is attached (False when this env's configuration cannot feed one).
+        """
+        if consumer is None:
+            self._scan_consumer = None
+            return True
+        ok = (
+            self._use_numba
+            and not parallel_chunks(self.num_envs)
+            and consumer.batch == self.num_envs
+            and consumer.num_beams == self.cfg.lidar.num_beams
+            and self._beam_rel.device.type == "cpu"
+        )
+        self._scan_consumer = consumer if ok else None
+        return ok
+
+    def _scan(self, idx: torch.Tensor | None, consumer: Any = None) -> torch.Tensor:
+        """Noisy LiDAR scan for the environments ``idx`` (all when None), through ``consumer`` if given."""
         s, lid = self._state, self.cfg.lidar
+        if consumer is not None and idx is None and s["pose"].dtype == torch.float32 and consumer.begin():
+            # The random draws come first here (the ray casting draws none, so the streams are the same).
+            k = self.num_envs
+            noise = torch.randn(k, lid.num_beams, generator=self._rng)
+            uniform = torch.rand(k, lid.num_beams, generator=self._rng)
+            pose = s["pose"]
+            np.copyto(consumer.pose, pose.numpy())
+            kernels.scan_publish(
+                pose[:, :2], pose[:, 2],
+                s["segments"], s["seg_mask"],
+                torch.cat([s["circles"], torch.cat([s["ped_pos"], s["ped_radius"][..., None]], dim=-1)], dim=1),
+                torch.cat([s["circ_mask"], s["ped_mask"]], dim=1),
+                lid.range_max, noise, uniform, s["noise_std"], s["dropout"], lid.range_min,
+                consumer.scan, consumer.ctl, consumer.progress_slot,
+            )
+            return torch.from_numpy(consumer.scan)  # a fresh array at every begin()
 
         def sel(t: torch.Tensor) -> torch.Tensor:
             return t if idx is None else t[idx]
@@ -308,10 +363,10 @@ class NavEnv(EnvBase):
         invalid = drop | ~torch.isfinite(ranges) | (noisy < lid.range_min) | (noisy > lid.range_max)
         return torch.where(invalid, torch.full_like(noisy, float("inf")), noisy)
 
-    def _observe(self, idx: torch.Tensor | None) -> None:
+    def _observe(self, idx: torch.Tensor | None, consumer: Any = None) -> None:
         """Refresh the cached observation of environments ``idx`` (all when None) from the state."""
         s = self._state
-        scan = self._scan(idx)
+        scan = self._scan(idx, consumer)
 
         def sel(t: torch.Tensor) -> torch.Tensor:
             return t if idx is None else t[idx]

@@ -29,6 +29,8 @@ try:  # numba is a declared dependency, but the torch path must keep working wit
     import numba
     from numba import njit, prange
 
+    from dugmr._atomics import atomic_store
+
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
@@ -160,19 +162,38 @@ if AVAILABLE:
         for b in range(ox.shape[0]):
             _raycast_env(b, ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range, out)
 
+    @njit(cache=True, inline="always")
+    def _noise_row(b, ranges, noise, uniform, noise_std, dropout, range_min, range_max):  # pragma: no cover
+        """Row ``b`` in place: r + std * noise, inf where dropped (uniform < dropout), no return, or out of
+        range."""
+        sd = noise_std[b]
+        p = dropout[b]
+        for i in range(ranges.shape[1]):
+            r = ranges[b, i]
+            v = r + noise[b, i] * sd
+            if uniform[b, i] < p or not math.isfinite(r) or v < range_min or v > range_max:
+                ranges[b, i] = math.inf
+            else:
+                ranges[b, i] = v
+
     @njit(cache=True)  # serial: a parallel launch costs more than this whole pass
     def _scan_noise_kernel(ranges, noise, uniform, noise_std, dropout, range_min, range_max):  # pragma: no cover
-        """In place: r + std * noise, inf where dropped (uniform < dropout), no return, or out of range."""
+        """The scan noise of every environment, in place (see ``_noise_row``)."""
         for b in range(ranges.shape[0]):
-            sd = noise_std[b]
-            p = dropout[b]
-            for i in range(ranges.shape[1]):
-                r = ranges[b, i]
-                v = r + noise[b, i] * sd
-                if uniform[b, i] < p or not math.isfinite(r) or v < range_min or v > range_max:
-                    ranges[b, i] = math.inf
-                else:
-                    ranges[b, i] = v
+            _noise_row(b, ranges, noise, uniform, noise_std, dropout, range_min, range_max)
+
+    @njit(cache=True, nogil=True)
+    def _scan_publish_kernel(  # pragma: no cover
+        ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range,
+        noise, uniform, noise_std, dropout, range_min, range_max, out, progress, slot,
+    ):
+        """Ray cast and noise environment by environment, storing ``b + 1`` into ``progress[slot]`` (an
+        atomic store) once row ``b`` of ``out`` is final: a consumer on another thread can start on it.
+        The same arithmetic as ``_raycast_serial`` followed by ``_scan_noise_kernel``."""
+        for b in range(ox.shape[0]):
+            _raycast_env(b, ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range, out)
+            _noise_row(b, out, noise, uniform, noise_std, dropout, range_min, range_max)
+            atomic_store(progress, slot, b + 1)
 
     @njit(parallel=True, cache=True)
     def _cell_cost_kernel(
@@ -867,6 +888,35 @@ def scan_noise(
         _np(ranges), _np(noise), _np(uniform), _np(noise_std), _np(dropout), float(range_min), float(range_max)
     )
     return ranges
+
+
+def scan_publish(
+    origin: torch.Tensor,  # [B, 2] float32
+    heading: torch.Tensor,  # [B]
+    segments: torch.Tensor,
+    seg_mask: torch.Tensor,
+    circles: torch.Tensor,
+    circ_mask: torch.Tensor,
+    max_range: float,
+    noise: torch.Tensor,
+    uniform: torch.Tensor,
+    noise_std: torch.Tensor,
+    dropout: torch.Tensor,
+    range_min: float,
+    out: np.ndarray,  # [B, R] float32, written
+    progress: np.ndarray,  # int64, progress[slot] counts the finished rows
+    slot: int,
+) -> None:
+    """:func:`raycast` then :func:`scan_noise` into ``out``, one environment at a time, publishing each
+    finished row through ``progress[slot]`` (the GIL is released: see ``dugmr.perception.overlap``)."""
+    o = origin.detach().contiguous().numpy()
+    cos_rel, sin_rel = _beam_table(out.shape[1])
+    _scan_publish_kernel(
+        np.ascontiguousarray(o[:, 0]), np.ascontiguousarray(o[:, 1]), heading.detach().contiguous().numpy(),
+        cos_rel, sin_rel, _np(segments), _np(seg_mask), _np(circles), _np(circ_mask), float(max_range),
+        _np(noise), _np(uniform), _np(noise_std), _np(dropout), float(range_min), float(max_range), out, progress,
+        slot,
+    )
 
 
 def selected(backend: str, device: torch.device | str) -> bool:

@@ -1,0 +1,395 @@
+"""Tracking each environment's scan on a second core while the simulator ray-casts the next ones.
+
+With serial kernels (numba's default ``workqueue`` layer, see :mod:`dugmr._numba`) a batched step runs on
+one core: pedestrians, robot, ray casting, then the tracker. :class:`TrackerOverlap` moves the tracker
+onto a helper thread and into the same step: the simulator ray-casts and noises environment ``b``, stores
+``b + 1`` into a progress counter (:func:`dugmr.sim.kernels.scan_publish`), and goes on with ``b + 1``
+while the helper runs :func:`~dugmr.perception.kernels._step_env` on ``b``. When the ray casting is done
+the main thread claims the environments the helper has not reached (each one is claimed once, through an
+atomic counter), then waits for the helper's last one. Environments are independent, so the state and the
+outputs are the serial kernel's, bit for bit, whichever thread ran each environment (tested).
+
+The helper is a daemon thread inside one ``nogil`` numba function for the life of the object: it never
+takes the GIL, and sleeps on a futex between steps (a wake costs ~10 us, and it is issued at the start of
+the step, before the pedestrians move, so it is hidden). If the helper is not scheduled (another process
+holds the second core) the main thread tracks every environment itself: the step costs what the serial
+tracker costs.
+
+:class:`~dugmr.perception.transform.Tracker` attaches one to a :class:`~dugmr.sim.env.NavEnv` that reads
+its scan directly (``TrackerConfig.overlap``); nothing else needs to know about it.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import weakref
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from dugmr import _atomics
+from dugmr._numba import parallel_chunks
+from dugmr.perception import kernels
+
+if TYPE_CHECKING:
+    from dugmr.perception.transform import TrackerCore
+
+# Control block: one int64 per 64-byte line, so that the two threads' counters do not share a cache line.
+_EPOCH, _PROGRESS, _NEXT, _DONE, _STOP, _SLEEPING, _CANCEL, _BEGIN, _PERIOD, _AT, _TS = (8 * i for i in range(11))
+# This step's arrays, by address (one line, written by the main thread before a step opens).
+_SCAN_AT, _FLOATS_AT, _INTS_AT, _BOOLS_AT = _AT, _AT + 1, _AT + 2, _AT + 3
+_CTL_SIZE = 88
+# The helper's wait between steps: it naps on futex timeouts of at most _NAP_US until _MARGIN_US before the
+# next step is due (from the shortest recent step period), then spins up to _WINDOW_US past due, then polls
+# with naps; after _IDLE_US without a step it sleeps until woken. So the main thread almost never pays for
+# a wake-up (a futex wake of a sleeping thread cost the waker ~20 us, with ~60 us latency, on the
+# development VM), and a late helper joins the step within about a nap.
+_MARGIN_US, _WINDOW_US, _NAP_US, _IDLE_US = 150, 300, 200, 20000
+_NAP, _IDLE = 1, 2  # values of ctl[_SLEEPING]
+_SPIN_LIMIT = 1 << 24  # pause instructions (~0.1-1 s) between checks that the helper thread lives
+
+if kernels.AVAILABLE and _atomics.FUTEX_AVAILABLE:
+    from numba import carray, njit
+
+    from dugmr._atomics import (
+        address_to_voidptr,
+        atomic_add,
+        atomic_load,
+        atomic_store,
+        cpu_relax,
+        futex_wait,
+        futex_wake,
+        monotonic_ns,
+    )
+
+    @njit(nogil=True, cache=True)
+    def _drain(  # pragma: no cover - compiled
+        ctl, sc,
+        cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+        smap, c_x, c_y, c_rng, c_frac, c_valid,
+    ):
+        """Claim environments until none is left; track each once its scan row is published. A claimed
+        row that is never published (the step was cancelled) is skipped. Returns the environments done."""
+        n = alive.shape[0]
+        count = 0
+        while True:
+            b = atomic_add(ctl, _NEXT, 1)
+            if b >= n:
+                return count
+            ready = True
+            while atomic_load(ctl, _PROGRESS) <= b:
+                if atomic_load(ctl, _CANCEL) != 0:
+                    ready = False
+                    break
+                cpu_relax()
+            if ready:
+                # This step's scan and outputs: fresh arrays, by address (written before the epoch moved).
+                m = alive.shape[1]
+                nm = n * m
+                f32 = np.float32
+                scan = carray(address_to_voidptr(ctl[_SCAN_AT]), (n, cos.shape[0]), f32)
+                fa, ia, va = ctl[_FLOATS_AT], ctl[_INTS_AT], ctl[_BOOLS_AT]
+                kernels._step_env(
+                    b, sc,
+                    scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                    x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+                    smap, c_x, c_y, c_rng, c_frac, c_valid,
+                    carray(address_to_voidptr(fa), (n, m, 4), f32),
+                    carray(address_to_voidptr(fa + 16 * nm), (n, m, 4, 4), f32),
+                    carray(address_to_voidptr(va), (n, m), np.bool_),
+                    carray(address_to_voidptr(ia), (n, m), np.int64),
+                    carray(address_to_voidptr(fa + 80 * nm), (n, m), f32),
+                    carray(address_to_voidptr(ia + 8 * nm), (n, m), np.int64),
+                    carray(address_to_voidptr(va + nm), (n, m), np.bool_),
+                    carray(address_to_voidptr(fa + 84 * nm), (n, m, 4), f32),
+                )
+            atomic_add(ctl, _DONE, 1)
+            count += 1
+
+    @njit(nogil=True, cache=True)
+    def _helper_loop(  # pragma: no cover - compiled
+        ctl, addr,
+        cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+        smap, c_x, c_y, c_rng, c_frac, c_valid,
+    ):
+        """The helper thread: sleep until the epoch moves, drain that step, repeat until ``_STOP``."""
+        sc = kernels.scratch(alive.shape[1], c_valid.shape[1], cos.shape[0])
+        seen = atomic_load(ctl, _EPOCH)
+        tpu = 1000  # monotonic_ns ticks per microsecond
+        ts = addr + 8 * _TS  # the nap's struct timespec lives in ctl
+        while True:
+            # (_STOP is checked too: a stop posted before this thread first read the epoch is not missed.)
+            while atomic_load(ctl, _EPOCH) == seen and atomic_load(ctl, _STOP) == 0:
+                now = monotonic_ns()
+                period = atomic_load(ctl, _PERIOD)
+                begun = atomic_load(ctl, _BEGIN)
+                due = begun + period
+                if period > 0 and now < due - _MARGIN_US * tpu:  # early: nap towards the next step
+                    nap = min((due - _MARGIN_US * tpu - now) // tpu, _NAP_US)
+                elif period > 0 and now < due + _WINDOW_US * tpu:  # the step is due: spin
+                    cpu_relax()
+                    continue
+                elif now < begun + _IDLE_US * tpu:  # a slow step: poll with short naps
+                    nap = _NAP_US
+                else:
+                    nap = 0
+                if nap > 0:
+                    ctl[_TS] = 0
+                    ctl[_TS + 1] = nap * 1000
+                    atomic_store(ctl, _SLEEPING, _NAP)
+                    if atomic_load(ctl, _EPOCH) == seen:
+                        futex_wait(addr, seen & 0xFFFFFFFF, ts)
+                else:  # no step for a while: sleep until the main thread wakes us
+                    atomic_store(ctl, _SLEEPING, _IDLE)
+                    if atomic_load(ctl, _EPOCH) == seen:  # re-checked after the flag: no lost wake
+                        futex_wait(addr, seen & 0xFFFFFFFF, 0)
+                atomic_store(ctl, _SLEEPING, 0)
+            if atomic_load(ctl, _STOP) != 0:
+                return
+            seen = atomic_load(ctl, _EPOCH)
+            _drain(
+                ctl, sc,
+                cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
+                smap, c_x, c_y, c_rng, c_frac, c_valid,
+            )
+
+    @njit(nogil=True, cache=True)
+    def _post(ctl, addr, scan, floats, ints, bools):  # pragma: no cover - compiled
+        """Open a step: this step's arrays, the period estimate, counters to zero (progress first: a claim
+        made now must wait for the new rows), a new epoch, and a wake-up only if the helper sleeps without
+        a timeout."""
+        ctl[_SCAN_AT] = scan.ctypes.data
+        ctl[_FLOATS_AT] = floats.ctypes.data
+        ctl[_INTS_AT] = ints.ctypes.data
+        ctl[_BOOLS_AT] = bools.ctypes.data
+        now = monotonic_ns()
+        last = ctl[_BEGIN]
+        if last > 0:
+            gap = now - last
+            period = ctl[_PERIOD]
+            # The shortest recent gap, drifting up 1.5 % a step: the helper must be awake for the fast steps
+            # (a longer one, e.g. with resets or after a pause, only costs it a longer spin).
+            if period == 0 or gap < period:
+                period = gap
+            else:
+                period = min(period + period // 64, gap)
+            atomic_store(ctl, _PERIOD, period)
+        atomic_store(ctl, _BEGIN, now)
+        atomic_store(ctl, _PROGRESS, 0)
+        atomic_store(ctl, _CANCEL, 0)
+        atomic_store(ctl, _DONE, 0)
+        atomic_store(ctl, _NEXT, 0)
+        atomic_add(ctl, _EPOCH, 1)
+        if atomic_load(ctl, _SLEEPING) == _IDLE:
+            futex_wake(addr)
+
+    @njit(nogil=True, cache=True)
+    def _stop(ctl, addr):  # pragma: no cover - compiled
+        atomic_store(ctl, _STOP, 1)
+        atomic_add(ctl, _EPOCH, 1)
+        futex_wake(addr)
+
+    @njit(nogil=True, cache=True)
+    def _cancel(ctl):  # pragma: no cover - compiled
+        """Rows not published by now never will be: claims waiting for them give up."""
+        atomic_store(ctl, _CANCEL, 1)
+
+    @njit(nogil=True, cache=True)
+    def _wait_done(ctl, n):  # pragma: no cover - compiled
+        """After the main thread's drain every environment is claimed: wait for the helper's last one.
+        False if the helper made no progress for ``_SPIN_LIMIT`` spins."""
+        spins = 0
+        last = -1
+        while True:
+            done = atomic_load(ctl, _DONE)
+            if done >= n:
+                return True
+            if done != last:
+                last = done
+                spins = 0
+            spins += 1
+            if spins > _SPIN_LIMIT:
+                return False
+            cpu_relax()
+
+    AVAILABLE = True
+else:  # pragma: no cover - numba or the futex missing
+    AVAILABLE = False
+
+
+def usable(core: TrackerCore, batch: int) -> str | None:
+    """Why ``core`` cannot overlap with the simulator at this batch size (None when it can)."""
+    if not AVAILABLE:
+        return "needs numba and Linux x86-64 (futex)"
+    if not core.use_numba:
+        return "needs the numba tracker backend"
+    if not core.cfg.overlap:
+        return "TrackerConfig.overlap is False"
+    if batch < 2:
+        return "needs at least 2 environments"
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        cpus = os.cpu_count() or 1
+    import numba
+
+    if cpus < 2 or numba.get_num_threads() < 2:
+        return "needs 2 CPUs and 2 numba threads (NUMBA_NUM_THREADS)"
+    if parallel_chunks(batch):
+        return "the kernels already split the batch over threads (OpenMP layer)"
+    import multiprocessing
+
+    if multiprocessing.parent_process() is not None:
+        return "in a child process (e.g. a multi-process collector's worker: the workers share the cores)"
+    return None
+
+
+class TrackerOverlap:
+    """A helper thread that steps ``core`` (a :class:`~dugmr.perception.transform.TrackerCore`) on the
+    scan rows that the simulator publishes.
+
+    The simulator side (:meth:`dugmr.sim.env.NavEnv.attach_scan_consumer`) calls :meth:`begin` at the start
+    of its step, ray-casts into :attr:`scan` through :attr:`ctl` after writing the poses into :attr:`pose`,
+    and calls :meth:`end` with the scan tensor it returns (in a ``finally``: a step that raised cancels the
+    rows it did not publish). The tracker then takes the result with :meth:`collect`.
+
+    Args:
+        core: the tracker; its state must exist for ``batch`` environments.
+        batch: B.
+    """
+
+    def __init__(self, core: TrackerCore, batch: int):
+        reason = usable(core, batch)
+        if reason is not None:
+            raise RuntimeError(f"tracker overlap unavailable: {reason}")
+        if core.state is None or core.state.batch != batch:
+            core.reset(None, batch=batch)
+        self.core = core
+        self.batch = batch
+        cfg = core.cfg
+        kmax, r = cfg.max_clusters, cfg.num_beams
+        self.num_beams = r
+        self.progress_slot = _PROGRESS  # the simulator stores the finished rows into ctl[progress_slot]
+        self.scan = np.empty((batch, r), dtype=np.float32)  # this step's scan, fresh at each begin()
+        self.pose = np.empty((batch, 3), dtype=np.float32)  # the robot pose of each scan (odom[:, :3])
+        self.ctl = np.zeros(_CTL_SIZE, dtype=np.int64)
+        self._addr = int(self.ctl.ctypes.data)  # the futex word: the low half of ctl[_EPOCH]
+        self._clusters = (np.empty((4, batch, kmax)), np.empty((batch, kmax), dtype=np.bool_))
+        self._blocks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # this step's outputs
+        self._bind()
+        self._result: torch.Tensor | None = None
+        self._open = False
+        self.steps = 0  # steps opened and closed
+        self.helper_envs = 0  # environments the helper thread tracked over those steps
+
+    def _bind(self) -> None:
+        """(Re)start the helper on the core's current state arrays."""
+        core = self.core
+        if core._arrays is None:
+            assert core.state is not None  # created in __init__
+            core._arrays = kernels.views(core.state, core.model)
+        self._arrays = core._arrays
+        cos, sin, factors, fmat, qmat = self._arrays[:5]
+        c_xyr, c_valid = self._clusters
+        self._args = (
+            cos, sin, factors, self.pose, np.ones(self.batch, dtype=np.bool_), fmat, qmat,
+            core._fp, core._ip, *self._arrays[5:], c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid,
+        )
+        self._scratch = kernels.scratch(core.cfg.max_tracks, core.cfg.max_clusters, self.num_beams)
+        self._pid = os.getpid()
+        import numba
+
+        # Compiled (or loaded from the cache) here, so that an error is raised in the caller's thread.
+        _helper_loop.compile(tuple(numba.typeof(a) for a in (self.ctl, self._addr, *self._args)))
+        self._thread = threading.Thread(
+            target=_run_helper, args=(self.ctl, self._addr, *self._args), name="dugmr-tracker", daemon=True
+        )
+        self._thread.start()
+        self._finalizer = weakref.finalize(self, _shutdown, self.ctl, self._addr, self._thread)
+
+    def close(self) -> None:
+        """Stop the helper thread (idempotent)."""
+        self._finalizer()
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive() and self._pid == os.getpid()
+
+    # --- the simulator's side ---------------------------------------------------------------------
+
+    def begin(self) -> bool:
+        """Open a step and wake the helper; False (and nothing opened) when the core's state is no longer
+        the one bound here (the simulator then ray-casts as usual)."""
+        if self.core.state is None or self.core.state.batch != self.batch:
+            return False
+        if self._pid != os.getpid() or not self._thread.is_alive() or self.core._arrays is not self._arrays:
+            self.close()  # forked child (no helper thread there), or a new state: start afresh
+            self._bind()
+        self._result = None
+        n = self.batch * self.core.cfg.max_tracks
+        # Fresh arrays for this step's scan and outputs (handed to TorchRL as they are: no copies).
+        self.scan = np.empty((self.batch, self.num_beams), dtype=np.float32)
+        self._blocks = (np.empty(n * 25, dtype=np.float32), np.empty(n * 2, dtype=np.int64),
+                        np.empty(n * 2, dtype=np.bool_))
+        self._open = True
+        _post(self.ctl, self._addr, self.scan, *self._blocks)
+        return True
+
+    def end(self, scan: torch.Tensor | None) -> None:
+        """Close the step: track what the helper has not, wait for it; ``scan`` is the tensor the
+        simulator returns for this step (None when the step failed before its scan was complete)."""
+        if not self._open:
+            return
+        self._open = False
+        if scan is None or int(self.ctl[_PROGRESS]) < self.batch:
+            _cancel(self.ctl)
+        here = _drain(self.ctl, self._scratch, *self._args)
+        while not _wait_done(self.ctl, self.batch):
+            if not self._thread.is_alive():  # it died inside an environment it had claimed
+                raise RuntimeError("the tracker's helper thread died (its traceback is printed above)")
+        complete = int(self.ctl[_PROGRESS]) >= self.batch and not int(self.ctl[_CANCEL])
+        self._result = scan if complete else None
+        self.steps += 1
+        self.helper_envs += self.batch - here
+
+    # --- the tracker's side -----------------------------------------------------------------------
+
+    def collect(self, scan: torch.Tensor) -> dict[str, torch.Tensor] | None:
+        """The outputs (``Tracker`` key schema, fresh tensors) of the step that produced ``scan``, once;
+        None if no step of this object produced that tensor (the caller then steps the core itself)."""
+        if self._result is None or scan is not self._result:
+            return None
+        self._result = None
+        self.core._raw_clusters = self._clusters  # read (and copied) only through TrackerCore.last_clusters
+        f, i, v = self._blocks  # type: ignore[misc]
+        out = kernels.output_views(f, i, v, self.batch, self.core.cfg.max_tracks)
+        return {k: torch.from_numpy(a) for k, a in out.items()}
+
+    def __reduce__(self) -> Any:  # a copy (deepcopy, pickling into a worker) has no helper thread
+        return (_detached, ())
+
+
+def _run_helper(*args: Any) -> None:
+    """The helper thread's body: a 1 us timer slack (the default 50 us would blur its naps), then the loop."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, for this thread only
+    except (OSError, AttributeError):  # pragma: no cover - not Linux: naps are only less precise
+        pass
+    _helper_loop(*args)
+
+
+def _detached() -> None:
+    return None
+
+
+def _shutdown(ctl: np.ndarray, addr: int, thread: threading.Thread) -> None:
+    if thread.is_alive():
+        _stop(ctl, addr)
+        thread.join(timeout=5.0)

@@ -30,12 +30,14 @@ def _usable() -> str | None:
 needs_overlap = pytest.mark.skipif(_usable() is not None, reason=f"overlap unavailable here: {_usable()}")
 
 
-def _rollout(tracker_cfg: dict, steps: int, num_envs: int = 8, seed: int = 3):
+def _rollout(tracker_cfg: dict, steps: int, num_envs: int = 8, seed: int = 3, serial_from: int = -1):
     env = TransformedEnv(make_env(num_envs, seed=seed, config=_WORLD), Tracker(tracker_cfg))
     act = _Actions(env, seed)
     td = env.reset()
     outs = []
-    for _ in range(steps):
+    for t in range(steps):
+        if t == serial_from:  # as the contention back-off does: ten steps through the serial tracker
+            env.transform._overlap._backoff_left = 10
         td, nxt = env.step_and_maybe_reset(act(td))
         outs.append(td["next", "tracks"].clone())
         td = nxt
@@ -44,7 +46,7 @@ def _rollout(tracker_cfg: dict, steps: int, num_envs: int = 8, seed: int = 3):
 
 @needs_overlap
 def test_overlapped_tracker_equals_the_serial_tracker_bit_for_bit():
-    env_on, on = _rollout({}, steps=80)
+    env_on, on = _rollout({}, steps=80, serial_from=40)
     env_off, off = _rollout({"overlap": False}, steps=80)
     assert env_on.transform.overlap_status.startswith("on"), env_on.transform.overlap_status
     assert env_off.transform.overlap_status.startswith("off")
@@ -56,7 +58,7 @@ def test_overlapped_tracker_equals_the_serial_tracker_bit_for_bit():
     for k, v in s_on.tensors().items():
         assert torch.equal(v, getattr(s_off, k)), k
     ov = env_on.transform._overlap
-    assert ov.steps == 80 and ov.helper_envs > 0  # the helper did take environments
+    assert ov.steps == 70 and ov.serial_steps == 10 and ov.helper_envs > 0  # the helper did take environments
     # last_clusters reads the overlap's buffers: the same clusters as the serial tracker's last step
     ca, cb = env_on.transform.core.last_clusters, env_off.transform.core.last_clusters
     for k in ca:
@@ -162,3 +164,27 @@ def test_atomic_add_loses_no_increment_across_threads():
     for t in threads:
         t.join()
     assert ctl[8] == 600_000 and not ctl[:8].any()
+
+
+@needs_overlap
+def test_contention_backs_off_to_the_serial_tracker_and_comes_back():
+    ov = overlap.TrackerOverlap(TrackerCore(), 4)
+    try:
+        for _ in range(3):
+            ov._contention(1e-6)  # prompt joins: nothing happens
+        assert ov._backoff_left == 0 and ov.backoffs == 0
+        ov._contention(5e-3)
+        ov._contention(1e-6)
+        ov._contention(5e-3)
+        assert ov.backoffs == 0  # isolated late joins (a hiccup of the machine) do not count
+        for _ in range(4):
+            ov._contention(5e-3)  # the helper held four joins in a row up by 5 ms
+        assert ov.backoffs == 1 and ov._backoff_left == overlap._BACKOFF_MIN
+        assert ov._backoff == 2 * overlap._BACKOFF_MIN  # the next back-off, if contention persists, is longer
+        ov.core.reset(None, batch=4)
+        assert not ov.begin() and ov.serial_steps == 1  # serial while backing off
+        for _ in range(60):
+            ov._contention(1e-6)  # a clean spell: the back-off length starts again from the minimum
+        assert ov._backoff == overlap._BACKOFF_MIN
+    finally:
+        ov.close()

@@ -123,6 +123,7 @@ def measure_tracker_overhead(
         thread per batched step, resets included), ``cpu_overhead_ms`` (the paired difference in process CPU
         time, both threads, which leaves out waits for a core), ``overlap`` (the tracker's
         ``overlap_status``), ``helper_share`` (the fraction of environment steps the helper thread tracked),
+        ``serial_share`` (the fraction of steps the contention back-off left to the serial tracker),
         the per-block lists, and the settings.
     """
     torch.set_num_threads(torch_threads)
@@ -178,7 +179,8 @@ def measure_tracker_overhead(
         "core_ms": 1000 * core_seconds[0] / (repeats * steps),
         "cpu_overhead_ms": paired("tracked", cpu),
         "overlap": tracked.overlap_status,
-        "helper_share": (ov.helper_envs / max(ov.steps * num_envs, 1)) if ov is not None else 0.0,
+        "helper_share": (ov.helper_envs / max((ov.steps + ov.serial_steps) * num_envs, 1)) if ov is not None else 0.0,
+        "serial_share": (ov.serial_steps / max(ov.steps + ov.serial_steps, 1)) if ov is not None else 1.0,
         "blocks_bare": wall["bare"],
         "blocks_tracked": wall["tracked"],
     }
@@ -194,5 +196,5 @@ def table(row: Mapping[str, Any]) -> str:
         f"| {row['num_envs']} | {row['ms_bare']:.2f} | {row['ms_tracked']:.2f} | {row['overhead_ms']:.3f} | "
         f"{row['serial_overhead_ms']:.3f} | {row['outputs_only_ms']:.3f} | {row['core_ms']:.3f} | "
         f"{row['cpu_overhead_ms']:.3f} | {100 * row['helper_share']:.0f} % |\n\n"
-        f"overlap: {row['overlap']}"
+        f"overlap: {row['overlap']}; steps left serial by the contention back-off: {100 * row['serial_share']:.0f} %"
     )

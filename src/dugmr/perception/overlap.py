@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 import weakref
 from typing import TYPE_CHECKING, Any
 
@@ -48,6 +49,8 @@ _CTL_SIZE = 88
 # development VM), and a late helper joins the step within about a nap.
 _MARGIN_US, _WINDOW_US, _NAP_US, _IDLE_US = 150, 300, 200, 20000
 _NAP, _IDLE = 1, 2  # values of ctl[_SLEEPING]
+# Contention back-off (TrackerOverlap._contention): a join that waits longer than this for the helper is late.
+_LATE_S, _BACKOFF_MIN, _BACKOFF_MAX = 300e-6, 64, 4096
 _SPIN_LIMIT = 1 << 24  # pause instructions (~0.1-1 s) between checks that the helper thread lives
 
 if kernels.AVAILABLE and _atomics.FUTEX_AVAILABLE:
@@ -286,6 +289,9 @@ class TrackerOverlap:
         self._open = False
         self.steps = 0  # steps opened and closed
         self.helper_envs = 0  # environments the helper thread tracked over those steps
+        self.serial_steps = 0  # steps left to the serial tracker while backing off
+        self.backoffs = 0
+        self._late, self._backoff, self._backoff_left = 0.0, _BACKOFF_MIN, 0
 
     def _bind(self) -> None:
         """(Re)start the helper on the core's current state arrays."""
@@ -327,6 +333,10 @@ class TrackerOverlap:
         the one bound here (the simulator then ray-casts as usual)."""
         if self.core.state is None or self.core.state.batch != self.batch:
             return False
+        if self._backoff_left > 0:  # contended lately: serial for a while (see end())
+            self._backoff_left -= 1
+            self.serial_steps += 1
+            return False
         if self._pid != os.getpid() or not self._thread.is_alive() or self.core._arrays is not self._arrays:
             self.close()  # forked child (no helper thread there), or a new state: start afresh
             self._bind()
@@ -349,13 +359,34 @@ class TrackerOverlap:
         if scan is None or int(self.ctl[_PROGRESS]) < self.batch:
             _cancel(self.ctl)
         here = _drain(self.ctl, self._scratch, *self._args)
+        t0 = time.perf_counter()
         while not _wait_done(self.ctl, self.batch):
             if not self._thread.is_alive():  # it died inside an environment it had claimed
                 raise RuntimeError("the tracker's helper thread died (its traceback is printed above)")
+        self._contention(time.perf_counter() - t0)
         complete = int(self.ctl[_PROGRESS]) >= self.batch and not int(self.ctl[_CANCEL])
         self._result = scan if complete else None
         self.steps += 1
         self.helper_envs += self.batch - here
+
+    def _contention(self, waited: float) -> None:
+        """Back off to the serial tracker when the main thread keeps waiting for the helper.
+
+        A helper that another process preempted in the middle of an environment holds the step up for a
+        scheduler time slice (milliseconds): with a busy second core the overlap costs more than it saves
+        (``scripts/bench_env.py --contend``). After frequent waits of more than ``_LATE_S`` (a preempted helper;
+        on an idle machine they are rare and isolated) the next
+        ``_backoff`` steps run serially; the length doubles while the contention lasts (up to
+        ``_BACKOFF_MAX``) and starts again from ``_BACKOFF_MIN`` after a clean spell.
+        """
+        self._late = 0.9 * self._late + (1.0 if waited > _LATE_S else 0.0)
+        if self._late > 3.0:  # four late joins in a row, or over 30 % of the last ~10 steps
+            self._backoff_left = self._backoff
+            self._backoff = min(2 * self._backoff, _BACKOFF_MAX)
+            self._late = 0.0
+            self.backoffs += 1
+        elif self._late < 0.01:
+            self._backoff = _BACKOFF_MIN
 
     # --- the tracker's side -----------------------------------------------------------------------
 

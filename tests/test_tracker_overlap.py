@@ -144,6 +144,21 @@ def test_helper_thread_stops_on_close_and_copies_carry_no_thread():
 
 
 @needs_overlap
+def test_a_new_tracker_state_restarts_the_helper_on_it():
+    core = TrackerCore()
+    ov = overlap.TrackerOverlap(core, 4)
+    try:
+        old = ov._thread
+        core.state = core._empty(4)  # e.g. a user restoring a state: the bound arrays are stale
+        assert ov.begin()
+        assert ov._thread is not old and ov._thread.is_alive() and not old.is_alive()
+        ov.end(None)  # a step that never cast: its rows are cancelled, nothing hangs
+        assert int(ov.ctl[overlap._DONE]) == 4
+    finally:
+        ov.close()
+
+
+@needs_overlap
 def test_atomic_add_loses_no_increment_across_threads():
     from numba import njit
 

@@ -10,10 +10,11 @@ atomic counter), then waits for the helper's last one. Environments are independ
 outputs are the serial kernel's, bit for bit, whichever thread ran each environment (tested).
 
 The helper is a daemon thread inside one ``nogil`` numba function for the life of the object: it never
-takes the GIL, and sleeps on a futex between steps (a wake costs ~10 us, and it is issued at the start of
-the step, before the pedestrians move, so it is hidden). If the helper is not scheduled (another process
-holds the second core) the main thread tracks every environment itself: the step costs what the serial
-tracker costs.
+takes the GIL. Between steps it naps on futex timeouts until shortly before the next step is due (from the
+shortest recent step period) and then spins, so the main thread opens a step with a few atomic stores and
+no wake-up. If the helper is not scheduled (another process holds the second core) the main thread tracks
+the environments it has not reached; if it keeps holding the joins up, the overlap backs off to the serial
+tracker for a while (:meth:`TrackerOverlap._contention`).
 
 :class:`~dugmr.perception.transform.Tracker` attaches one to a :class:`~dugmr.sim.env.NavEnv` that reads
 its scan directly (``TrackerConfig.overlap``); nothing else needs to know about it.
@@ -256,13 +257,13 @@ class TrackerOverlap:
     """A helper thread that steps ``core`` (a :class:`~dugmr.perception.transform.TrackerCore`) on the
     scan rows that the simulator publishes.
 
-    The simulator side (:meth:`dugmr.sim.env.NavEnv.attach_scan_consumer`) calls :meth:`begin` at the start
-    of its step, ray-casts into :attr:`scan` through :attr:`ctl` after writing the poses into :attr:`pose`,
+    The simulator side (:meth:`dugmr.sim.env.NavEnv.attach_scan_consumer`) calls :meth:`begin` just before
+    its ray casting, writes the poses into :attr:`pose`, ray-casts into :attr:`scan` through :attr:`ctl`,
     and calls :meth:`end` with the scan tensor it returns (in a ``finally``: a step that raised cancels the
     rows it did not publish). The tracker then takes the result with :meth:`collect`.
 
     Args:
-        core: the tracker; its state must exist for ``batch`` environments.
+        core: the tracker (its state is created for ``batch`` environments if it is missing).
         batch: B.
     """
 
@@ -280,8 +281,6 @@ class TrackerOverlap:
         self.progress_slot = _PROGRESS  # the simulator stores the finished rows into ctl[progress_slot]
         self.scan = np.empty((batch, r), dtype=np.float32)  # this step's scan, fresh at each begin()
         self.pose = np.empty((batch, 3), dtype=np.float32)  # the robot pose of each scan (odom[:, :3])
-        self.ctl = np.zeros(_CTL_SIZE, dtype=np.int64)
-        self._addr = int(self.ctl.ctypes.data)  # the futex word: the low half of ctl[_EPOCH]
         self._clusters = (np.empty((4, batch, kmax)), np.empty((batch, kmax), dtype=np.bool_))
         self._blocks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # this step's outputs
         self._bind()
@@ -307,6 +306,9 @@ class TrackerOverlap:
             core._fp, core._ip, *self._arrays[5:], c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid,
         )
         self._scratch = kernels.scratch(core.cfg.max_tracks, core.cfg.max_clusters, self.num_beams)
+        # A fresh control block per helper (a stopped one keeps its own, with _STOP set).
+        self.ctl = np.zeros(_CTL_SIZE, dtype=np.int64)
+        self._addr = int(self.ctl.ctypes.data)  # the futex word: the low half of ctl[_EPOCH]
         self._pid = os.getpid()
         import numba
 

@@ -292,10 +292,9 @@ class NavEnv(EnvBase):
         ``consumer`` has ``batch``, ``num_beams``, ``scan`` (a float32 numpy array [B, R] that receives the
         scan, fresh after each ``begin()``: it becomes the step's scan tensor), ``pose`` (float32 [B, 3],
         the poses of the scan), ``ctl`` and ``progress_slot`` (``ctl[progress_slot]``, int64, counts the
-        finished rows),
-        ``begin() -> bool`` (called before the ray casting of a step; False skips the consumer for that
-        step) and ``end(scan)`` (called at the end of the step with the scan tensor returned, or None if the
-        step failed): see :class:`dugmr.perception.overlap.TrackerOverlap`.
+        finished rows), ``begin() -> bool`` (called before the ray casting of a step; False skips the
+        consumer for that step) and ``end(scan)`` (called at the end of the step with the scan tensor
+        returned, or None if the step failed): see :class:`dugmr.perception.overlap.TrackerOverlap`.
         Only steps publish (resets cast as usual), and only on the numba path with float32 scans.
 
         Returns:
@@ -317,22 +316,6 @@ class NavEnv(EnvBase):
     def _scan(self, idx: torch.Tensor | None, consumer: Any = None) -> torch.Tensor:
         """Noisy LiDAR scan for the environments ``idx`` (all when None), through ``consumer`` if given."""
         s, lid = self._state, self.cfg.lidar
-        if consumer is not None and idx is None and s["pose"].dtype == torch.float32 and consumer.begin():
-            # The random draws come first here (the ray casting draws none, so the streams are the same).
-            k = self.num_envs
-            noise = torch.randn(k, lid.num_beams, generator=self._rng)
-            uniform = torch.rand(k, lid.num_beams, generator=self._rng)
-            pose = s["pose"]
-            np.copyto(consumer.pose, pose.numpy())
-            kernels.scan_publish(
-                pose[:, :2], pose[:, 2],
-                s["segments"], s["seg_mask"],
-                torch.cat([s["circles"], torch.cat([s["ped_pos"], s["ped_radius"][..., None]], dim=-1)], dim=1),
-                torch.cat([s["circ_mask"], s["ped_mask"]], dim=1),
-                lid.range_max, noise, uniform, s["noise_std"], s["dropout"], lid.range_min,
-                consumer.scan, consumer.ctl, consumer.progress_slot,
-            )
-            return torch.from_numpy(consumer.scan)  # a fresh array at every begin()
 
         def sel(t: torch.Tensor) -> torch.Tensor:
             return t if idx is None else t[idx]
@@ -341,6 +324,17 @@ class NavEnv(EnvBase):
         ped_circles = torch.cat([sel(s["ped_pos"]), sel(s["ped_radius"])[..., None]], dim=-1)
         circles = torch.cat([sel(s["circles"]), ped_circles], dim=1)
         circ_mask = torch.cat([sel(s["circ_mask"]), sel(s["ped_mask"])], dim=1)
+        if consumer is not None and idx is None and pose.dtype == torch.float32 and consumer.begin():
+            # The random draws come first here (the ray casting draws none, so the streams are the same).
+            noise = torch.randn(self.num_envs, lid.num_beams, generator=self._rng)
+            uniform = torch.rand(self.num_envs, lid.num_beams, generator=self._rng)
+            np.copyto(consumer.pose, pose.numpy())
+            kernels.scan_publish(
+                pose[:, :2], pose[:, 2], s["segments"], s["seg_mask"], circles, circ_mask, lid.range_max,
+                noise, uniform, s["noise_std"], s["dropout"], lid.range_min,
+                consumer.scan, consumer.ctl, consumer.progress_slot,
+            )
+            return torch.from_numpy(consumer.scan)  # a fresh array at every begin()
         ranges = geometry.raycast(
             pose[:, :2],
             pose[:, 2],

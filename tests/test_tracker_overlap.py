@@ -203,3 +203,4 @@ def test_contention_backs_off_to_the_serial_tracker_and_comes_back():
         assert ov._backoff == overlap._BACKOFF_MIN
     finally:
         ov.close()
+

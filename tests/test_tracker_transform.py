@@ -189,3 +189,17 @@ def test_parallel_chunks_equal_one_serial_pass(monkeypatch):
     finally:
         numba.set_num_threads(threads)
     assert bool(par.state.alive.any())
+
+
+def test_a_copied_tracker_core_steps_its_own_state():
+    import copy
+
+    core = TrackerCore()
+    scan, odom = torch.full((2, 360), float("inf")), torch.zeros(2, 5)
+    scan[:, 10:16] = 2.0  # a small object ahead
+    core.step(scan, odom)
+    twin = copy.deepcopy(core)
+    a, b = core.step(scan, odom), twin.step(scan, odom)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert int(twin.state.tick[0]) == 2 and int(core.state.tick[0]) == 2  # each state advanced, once

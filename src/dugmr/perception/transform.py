@@ -56,6 +56,11 @@ class TrackerCore:
         )
         self._fp, self._ip = kernels.params(self.cfg)
 
+    def __getstate__(self) -> dict[str, Any]:
+        # The numpy views must alias this object's own state tensors: a copy (deepcopy, pickling) rebuilds
+        # them from its copied state on its first step, instead of writing into arrays no tensor sees.
+        return {**self.__dict__, "_arrays": None}
+
     @property
     def last_clusters(self) -> dict[str, torch.Tensor] | None:
         """Kept clusters of the last scan, robot frame: centre [B, K, 2], range, static_frac, valid [B, K]."""

@@ -14,7 +14,7 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.transforms import Transform
 
 from dugmr import make_env
-from dugmr.perception import Tracker, TrackerCore, overlap
+from dugmr.perception import Tracker, TrackerCore, kernels, overlap
 from dugmr.perception.bench import _Actions
 from dugmr.perception.config import ConfigError, tracker_config
 from dugmr.sim import kernels as sim_kernels
@@ -104,7 +104,7 @@ def test_a_step_that_fails_while_casting_cancels_and_the_next_step_works(monkeyp
     assert ov._thread.is_alive() and not ov._open
     td, _ = env.step_and_maybe_reset(act(td_next))
     assert td["next", "tracks", "mean"].shape == (6, 16, 4)
-    assert int(ov.ctl[overlap._DONE]) == 6  # the step after the failure tracked all six
+    assert int(ov.ctl[kernels._DONE]) == 6  # the step after the failure tracked all six
 
 
 @needs_overlap
@@ -153,7 +153,7 @@ def test_a_new_tracker_state_restarts_the_helper_on_it():
         assert ov.begin()
         assert ov._thread is not old and ov._thread.is_alive() and not old.is_alive()
         ov.end(None)  # a step that never cast: its rows are cancelled, nothing hangs
-        assert int(ov.ctl[overlap._DONE]) == 4
+        assert int(ov.ctl[kernels._DONE]) == 4
     finally:
         ov.close()
 

@@ -5,6 +5,9 @@ int64 array, so that a kernel running on a helper thread (``nogil``) and one on 
 work over without the GIL. :mod:`dugmr.perception.overlap` uses them to track each environment's scan
 while the simulator is still ray-casting the next ones.
 
+numba's cache checks only the source file of the function it loads, so a cached kernel that uses these
+keeps the old code after an edit here: clear the ``__pycache__`` folders after changing this module.
+
 ``futex_wait`` and ``futex_wake`` let a waiting thread sleep in the kernel instead of spinning. They are
 Linux system calls (``FUTEX_AVAILABLE`` is False elsewhere, and the callers then run serially).
 """

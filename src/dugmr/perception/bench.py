@@ -46,15 +46,12 @@ class _Actions:
         return td
 
 
-def _time_block(env: Any, td: Any, steps: int, actions: Any = None) -> tuple[float, float, Any]:
-    """Wall-clock and process-CPU milliseconds per batched step over ``steps`` steps.
-
-    ``actions(td)`` writes the action (``env.rand_action`` when None).
-    """
-    act = env.rand_action if actions is None else actions
+def _time_block(env: Any, td: Any, steps: int, actions: _Actions) -> tuple[float, float, Any]:
+    """Wall-clock and process-CPU milliseconds per batched step over ``steps`` steps; ``actions(td)`` writes
+    each step's action."""
     t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
-        td = act(td)
+        td = actions(td)
         _, td = env.step_and_maybe_reset(td)
     return 1000 * (time.perf_counter() - t0) / steps, 1000 * (time.process_time() - c0) / steps, td
 

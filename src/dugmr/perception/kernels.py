@@ -90,6 +90,9 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
 
 # Added to cell coordinates before truncation so that truncation is floor() (the tracking module's constant).
 _CELL_OFFSET = float(2**20)
+# The float32 output block (output_blocks): per slot, mean [4], cov [4, 4], age [1], mean_odom [4], each
+# field contiguous over all B x M slots; these are the fields' offsets in floats per slot.
+_F_MEAN, _F_COV, _F_AGE, _F_ODOM, _F_SLOT = 0, 4, 20, 21, 25
 _NEVER = -(2**30)  # tracking._NEVER
 
 if AVAILABLE:
@@ -324,6 +327,28 @@ if AVAILABLE:
             c_frac[t] = f_fl[i]
             c_valid[t] = True
         return nk
+
+    @njit(cache=True, inline="always")
+    def _empty_slot(  # pragma: no cover
+        b, i, x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static,
+    ):
+        """Slot ``i`` of environment ``b`` holds no track: the empty values of TrackState.reset_ (mean 0,
+        covariance I, id -1)."""
+        alive[b, i] = False
+        confirmed[b, i] = False
+        moving[b, i] = False
+        static[b, i] = False
+        hits[b, i] = 0
+        streak[b, i] = 0
+        misses[b, i] = 0
+        age[b, i] = 0
+        tid[b, i] = -1
+        for r_ in range(4):
+            x[b, i, r_] = 0.0
+            for c_ in range(4):
+                p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
+        birth[b, i, 0] = 0.0
+        birth[b, i, 1] = 0.0
 
     @njit(cache=True)
     def scratch(m, kmax, nr):  # pragma: no cover
@@ -560,21 +585,7 @@ if AVAILABLE:
                 if keep[i]:
                     alive[b, i] = True
                     continue
-                alive[b, i] = False
-                confirmed[b, i] = False
-                moving[b, i] = False
-                static[b, i] = False
-                hits[b, i] = 0
-                streak[b, i] = 0
-                misses[b, i] = 0
-                age[b, i] = 0
-                tid[b, i] = -1
-                for r_ in range(4):
-                    x[b, i, r_] = 0.0
-                    for c_ in range(4):
-                        p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
-                birth[b, i, 0] = 0.0
-                birth[b, i, 1] = 0.0
+                _empty_slot(b, i, x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static)
         # Outputs in the robot frame of this scan (every environment, stepped or not).
         cyaw = math.cos(np.float64(pose[b, 2]))
         syaw = math.sin(np.float64(pose[b, 2]))
@@ -673,21 +684,7 @@ if AVAILABLE:
             if not mask[b]:
                 continue
             for i in range(alive.shape[1]):
-                for r_ in range(4):
-                    x[b, i, r_] = 0.0
-                    for c_ in range(4):
-                        p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
-                alive[b, i] = False
-                confirmed[b, i] = False
-                moving[b, i] = False
-                hits[b, i] = 0
-                streak[b, i] = 0
-                misses[b, i] = 0
-                age[b, i] = 0
-                tid[b, i] = -1
-                birth[b, i, 0] = 0.0
-                birth[b, i, 1] = 0.0
-                static[b, i] = False
+                _empty_slot(b, i, x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static)
             next_id[b] = 0
             tick[b] = 0
             for c in range(smap.shape[1]):
@@ -759,10 +756,7 @@ def step(
     cos, sin, factors, fmat, qmat = arrays[:5]
     c_xyr = np.empty((4, b, kmax))
     c_valid = np.empty((b, kmax), dtype=np.bool_)
-    # One allocation per dtype, split into contiguous blocks (cheaper than eight at small batch sizes).
-    n = b * m
-    out = output_views(np.empty(n * 25, dtype=np.float32), np.empty(n * 2, dtype=np.int64),
-                       np.empty(n * 2, dtype=np.bool_), b, m)  # the kernel writes every element
+    out = output_views(*output_blocks(b, m), b, m)
     args = (
         scan_np, cos, sin, factors, pose, act, fmat, qmat, fp, ip, *arrays[5:],
         c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid, *out.values(),
@@ -771,19 +765,27 @@ def step(
     return {k: torch.from_numpy(a) for k, a in out.items()}, (c_xyr, c_valid)
 
 
+def output_blocks(b: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fresh, uninitialised float32, int64 and bool blocks for the outputs of ``b`` x ``m`` slots (the kernel
+    writes every element; one allocation per dtype is cheaper than eight at small batch sizes)."""
+    n = b * m
+    return (np.empty(n * _F_SLOT, dtype=np.float32), np.empty(n * 2, dtype=np.int64),
+            np.empty(n * 2, dtype=np.bool_))
+
+
 def output_views(f: np.ndarray, i: np.ndarray, v: np.ndarray, b: int, m: int) -> dict[str, np.ndarray]:
-    """The eight outputs (``Tracker`` key schema, in the kernel's argument order) as views of one float32
-    block ``f`` [25 B M], one int64 block ``i`` [2 B M] and one bool block ``v`` [2 B M]."""
+    """The eight outputs (``Tracker`` key schema, in the kernel's argument order) as views of the blocks of
+    :func:`output_blocks` (the overlapped tracker's ``_drain`` builds the same views from their addresses)."""
     n = b * m
     return {
-        "mean": f[: 4 * n].reshape(b, m, 4),
-        "cov": f[4 * n : 20 * n].reshape(b, m, 4, 4),
+        "mean": f[_F_MEAN * n : _F_COV * n].reshape(b, m, 4),
+        "cov": f[_F_COV * n : _F_AGE * n].reshape(b, m, 4, 4),
         "valid": v[:n].reshape(b, m),
         "id": i[:n].reshape(b, m),
-        "age": f[20 * n : 21 * n].reshape(b, m),
+        "age": f[_F_AGE * n : _F_ODOM * n].reshape(b, m),
         "hits": i[n:].reshape(b, m),
         "confirmed": v[n:].reshape(b, m),
-        "mean_odom": f[21 * n :].reshape(b, m, 4),
+        "mean_odom": f[_F_ODOM * n :].reshape(b, m, 4),
     }
 
 
@@ -826,7 +828,7 @@ _CTL_SIZE = 88
 # The helper's wait between steps: it naps on futex timeouts of at most _NAP_US until _MARGIN_US before the
 # next step is due (from the shortest recent step period), then spins up to _WINDOW_US past due, then polls
 # with naps; after _IDLE_US without a step it sleeps until woken. So the main thread almost never pays for
-# a wake-up (a futex wake of a sleeping thread cost the waker ~20 us, with ~60 us latency, on the
+# a wake-up (a futex wake of a sleeping thread cost the waker ~20 us, with ~60 us latency, by ad-hoc timers on the
 # development VM), and a late helper joins the step within about a nap.
 _MARGIN_US, _WINDOW_US, _NAP_US, _IDLE_US = 150, 300, 200, 20000
 _NAP, _IDLE = 1, 2  # values of ctl[_SLEEPING]
@@ -869,24 +871,25 @@ if AVAILABLE and _atomics.FUTEX_AVAILABLE:
                 cpu_relax()
             if ready:
                 # This step's scan and outputs: fresh arrays, by address (written before the epoch moved).
+                # Read for each environment: the last claim of a drain can belong to the next step already.
                 m = alive.shape[1]
                 nm = n * m
                 f32 = np.float32
                 scan = carray(address_to_voidptr(ctl[_SCAN_AT]), (n, cos.shape[0]), f32)
-                fa, ia, va = ctl[_FLOATS_AT], ctl[_INTS_AT], ctl[_BOOLS_AT]
+                fa, ia, va = ctl[_FLOATS_AT], ctl[_INTS_AT], ctl[_BOOLS_AT]  # the blocks of output_blocks
                 _step_env(
                     b, sc,
                     scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
                     x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
                     smap, c_x, c_y, c_rng, c_frac, c_valid,
-                    carray(address_to_voidptr(fa), (n, m, 4), f32),
-                    carray(address_to_voidptr(fa + 16 * nm), (n, m, 4, 4), f32),
+                    carray(address_to_voidptr(fa + 4 * _F_MEAN * nm), (n, m, 4), f32),
+                    carray(address_to_voidptr(fa + 4 * _F_COV * nm), (n, m, 4, 4), f32),
                     carray(address_to_voidptr(va), (n, m), np.bool_),
                     carray(address_to_voidptr(ia), (n, m), np.int64),
-                    carray(address_to_voidptr(fa + 80 * nm), (n, m), f32),
+                    carray(address_to_voidptr(fa + 4 * _F_AGE * nm), (n, m), f32),
                     carray(address_to_voidptr(ia + 8 * nm), (n, m), np.int64),
                     carray(address_to_voidptr(va + nm), (n, m), np.bool_),
-                    carray(address_to_voidptr(fa + 84 * nm), (n, m, 4), f32),
+                    carray(address_to_voidptr(fa + 4 * _F_ODOM * nm), (n, m, 4), f32),
                 )
             atomic_add(ctl, _DONE, 1)
             count += 1

@@ -144,10 +144,6 @@ class TrackerOverlap:
         """Stop the helper thread (idempotent)."""
         self._finalizer()
 
-    @property
-    def alive(self) -> bool:
-        return self._thread.is_alive() and self._pid == os.getpid()
-
     # --- the simulator's side ---------------------------------------------------------------------
 
     def begin(self) -> bool:
@@ -163,11 +159,9 @@ class TrackerOverlap:
             self.close()  # forked child (no helper thread there), or a new state: start afresh
             self._bind()
         self._result = None
-        n = self.batch * self.core.cfg.max_tracks
         # Fresh arrays for this step's scan and outputs (handed to TorchRL as they are: no copies).
         self.scan = np.empty((self.batch, self.num_beams), dtype=np.float32)
-        self._blocks = (np.empty(n * 25, dtype=np.float32), np.empty(n * 2, dtype=np.int64),
-                        np.empty(n * 2, dtype=np.bool_))
+        self._blocks = kernels.output_blocks(self.batch, self.core.cfg.max_tracks)
         self._open = True
         _post(self.ctl, self._addr, self.scan, *self._blocks)
         return True

@@ -253,9 +253,12 @@ class Tracker(Transform):
         from dugmr.perception import overlap
 
         reason = overlap.usable(self.core, batch)
+        if reason is not None:  # before self.parent, which TorchRL rebuilds at every access
+            self.overlap_status = f"off: {reason}"
+            return
         parent = self.parent
         base = getattr(parent, "base_env", parent)
-        if reason is None and (self.scan_key, self.odom_key) != ("scan", "odom"):
+        if (self.scan_key, self.odom_key) != ("scan", "odom"):
             reason = "the tracker reads other keys than the simulator's scan and odom"
         if reason is None and not hasattr(base, "attach_scan_consumer"):
             reason = f"the base env ({type(base).__name__}) cannot feed scans while it casts them"

@@ -28,7 +28,6 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from dugmr import rewards
-from dugmr._numba import parallel_chunks
 from dugmr.sim import geometry, kernels
 from dugmr.sim.config import EnvConfig
 from dugmr.sim.pedestrians import ped_params, step_pedestrians
@@ -303,9 +302,8 @@ class NavEnv(EnvBase):
         if consumer is None:
             self._scan_consumer = None
             return True
-        ok = (
+        ok = (  # (whether overlapping pays, e.g. with kernels split over threads, is the consumer's decision)
             self._use_numba
-            and not parallel_chunks(self.num_envs)
             and consumer.batch == self.num_envs
             and consumer.num_beams == self.cfg.lidar.num_beams
             and self._beam_rel.device.type == "cpu"

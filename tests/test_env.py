@@ -315,10 +315,11 @@ def test_odom_goals_and_clearance_consistent_with_state():
 def test_truth_only_under_truth():
     env = NavEnv(EnvConfig(), num_envs=2, seed=0)
     td = env.reset()
-    assert set(td.keys()) == OBS_KEYS
+    assert set(td.keys()) == OBS_KEYS | {"task_id"}  # the reset request key, consumed (-1)
+    assert td["task_id"].tolist() == [-1, -1]
     out = step(env, td, torch.zeros(2, 2))
     assert set(out.keys()) == OBS_KEYS | {"reward"}
-    assert set(out["truth"].keys()) == {"ped_pos", "ped_vel", "ped_radius", "ped_mask", "robot_pose"}
+    assert set(out["truth"].keys()) == {"ped_pos", "ped_vel", "ped_radius", "ped_mask", "robot_pose", "task_id"}
     s = env.world_state()
     torch.testing.assert_close(out["truth", "ped_pos"], s["ped_pos"])
     # the observation spec lists truth as its own sub-composite
@@ -351,9 +352,20 @@ def test_fused_step_equals_torch_step():
         s["pose"][1] = _side_wall_pose(s, 1, 0.17)
         s["pose"][2, :2] = s["goal"][2] + torch.tensor([0.3, 0.0])
     seen = torch.zeros(3, dtype=torch.bool)
+    # Two float32 implementations, a few ulps apart per step (the poses are compared to 2e-5 below), not bit for
+    # bit. The termination flags are compared exactly only because no step of this rollout ends within `margin`
+    # (5 x that pose tolerance) of a threshold (the collision distance, the goal tolerance): checked on the
+    # torch path, so no rounding difference can flip a flag. (timeout counts steps: exact on both paths.)
+    margin = 1e-4
+    cfg = envs[0].cfg
     for a in actions(40, 12, seed=9):
         outs = [step(e, td, a.clone()) for e, td in zip(envs, tds, strict=True)]
         t, n = outs
+        s = envs[0].world_state()
+        centre_to_surface = s["clearance"].reshape(-1) + cfg.robot.radius
+        assert ((centre_to_surface - cfg.collision_distance).abs() > margin).all()
+        to_goal = torch.linalg.vector_norm(s["pose"][:, :2] - s["goal"], dim=-1)
+        assert ((to_goal - cfg.goal_tolerance).abs() > margin).all()
         for key in ("success", "collision", "timeout", "done", "terminated", "truncated"):
             assert torch.equal(t[key], n[key]), key
         for name in rewards.NOMINAL_TERMS:

@@ -11,7 +11,11 @@ over environments). Keys written (B = ``num_envs``; see ``docs/architecture.md``
     clearance     [B, 1]  float32  distance from the robot surface to the nearest obstacle or pedestrian
     success, collision, timeout [B, 1] bool
     reward_terms  one [B, 1] entry per term of Eq. nominal-total-reward
-    truth         ped_pos [B, P, 2], ped_vel [B, P, 2], ped_radius [B, P], ped_mask [B, P], robot_pose [B, 3]
+    truth         ped_pos [B, P, 2], ped_vel [B, P, 2], ped_radius [B, P], ped_mask [B, P], robot_pose [B, 3],
+                  task_id [B] int64 (the episode's world-file task; -1 for procedural worlds)
+
+Reset requests: ``task_id`` [B] int64 in the reset TensorDict picks each reset environment's world-file task
+(-1: draw one). It is declared in ``state_spec``, so it passes through any transform stack.
 
 ``truth`` is for metrics and tests only: no observation transform or policy may read it (tests check that
 the observation transforms never touch it).
@@ -37,8 +41,10 @@ from dugmr.sim.worlds import make_generator
 
 # State tensors that the step output shares without copying (see _observe and _output).
 _EXPORTED = frozenset(
-    {"pose", "clearance", "ped_pos", "ped_vel", "ped_radius", "ped_mask"} | {"r_" + n for n in rewards.NOMINAL_TERMS}
+    {"pose", "clearance", "ped_pos", "ped_vel", "ped_radius", "ped_mask", "task_id"}
+    | {"r_" + n for n in rewards.NOMINAL_TERMS}
 )
+NO_TASK = -1  # task_id value: "draw one" in a reset request; "no task" (procedural) in truth/task_id
 _OBS_KEYS = ("scan", "odom", "local_goal", "final_goal", "prev_command", "clearance")
 
 
@@ -110,10 +116,15 @@ class NavEnv(EnvBase):
                 ped_radius=Unbounded(shape=(b, p), dtype=f32),
                 ped_mask=Categorical(2, shape=(b, p), dtype=torch.bool),
                 robot_pose=Unbounded(shape=(b, 3), dtype=f32),
+                task_id=Unbounded(shape=(b,), dtype=torch.int64),
                 shape=shape,
             ),
             shape=shape,
         )
+        # A reset request, not an observation: declared as state so that every TransformedEnv passes it to
+        # this env's _reset (TorchRL keeps only reset and state keys there). Reset outputs NO_TASK (request
+        # consumed), so an auto-reset that carries the key forward draws a new task.
+        self.state_spec = Composite(task_id=Unbounded(shape=(b,), dtype=torch.int64), shape=shape)
         self.action_spec = Bounded(low=-1.0, high=1.0, shape=(b, 2), dtype=f32)
         self.reward_spec = Unbounded(shape=(b, 1), dtype=f32)
         self.done_spec = Composite(
@@ -139,13 +150,16 @@ class NavEnv(EnvBase):
             if "_reset" in tensordict.keys():
                 mask = tensordict.get("_reset").reshape(b)
             if "task_id" in tensordict.keys():
-                task_id = tensordict.get("task_id").reshape(b)
+                task_id = tensordict.get("task_id").reshape(b).to(torch.long)
         if mask is None or not self._state:
             mask = torch.ones(b, dtype=torch.bool, device=self.device)
         idx = mask.nonzero().flatten()
         k = int(idx.numel())
         if k:
-            new = self._new_episodes(k, None if task_id is None else task_id[idx].cpu())
+            requested = None if task_id is None else task_id[idx].cpu()
+            if requested is not None and bool((requested == NO_TASK).all()):
+                requested = None  # nothing asked for: the same draws as a reset without the key
+            new = self._new_episodes(k, requested)
             if not self._state:
                 self._state = {key: val.clone() for key, val in new.items()}
             else:
@@ -185,7 +199,7 @@ class NavEnv(EnvBase):
 
     def _build_worlds(self, k: int, task_id: torch.Tensor | None) -> dict[str, torch.Tensor]:
         world = self.generator.sample(k, self._rng, task_id=task_id)
-        s = {key: world.get(key).to(self.device) for key in world.keys()}
+        s = {key: world.get(key).to(self.device) for key in world.keys()}  # incl. task_id (-1: procedural)
         s.update(self.planner.build(s))
         return s
 
@@ -407,12 +421,15 @@ class NavEnv(EnvBase):
                 "ped_radius": s["ped_radius"],
                 "ped_mask": s["ped_mask"],
                 "robot_pose": s["pose"],
+                "task_id": s["task_id"],
             },
             "done": col(terminated | truncated),
             "terminated": col(terminated),
             "truncated": col(truncated),
         }
-        if not reset:
+        if reset:
+            out["task_id"] = torch.full((b,), NO_TASK, dtype=torch.long, device=self.device)
+        else:
             out["reward"] = col(reward)
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 

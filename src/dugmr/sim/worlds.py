@@ -102,6 +102,8 @@ class ProceduralCorridors:
         return 0
 
     def sample(self, k: int, gen: torch.Generator, task_id: torch.Tensor | None = None) -> TensorDict:
+        if task_id is not None and bool((task_id.reshape(-1) >= 0).any()):
+            raise ValueError("task_id: procedural corridors have no tasks (only -1, 'draw one', is allowed)")
         w = self.wcfg
         kinds = torch.tensor([{"straight": 0, "L": 1, "T": 2}[n] for n in w.kinds])
         probs = torch.tensor(w.kind_probs, dtype=torch.float32)
@@ -157,6 +159,7 @@ class ProceduralCorridors:
                 "goal": goal,
                 "origin": origin,
                 **peds,
+                "task_id": torch.full((k,), -1, dtype=torch.long),  # procedural worlds have no task ids
             },
             batch_size=[k],
         )
@@ -651,8 +654,14 @@ class FileWorld:
         if task_id is None:
             task_id = torch.randint(0, self.num_tasks, (k,), generator=gen)
         task_id = task_id.to(torch.long).reshape(k)
-        if (task_id < 0).any() or (task_id >= self.num_tasks).any():
-            raise ValueError(f"task_id must be in [0, {self.num_tasks - 1}] for world '{sp.name}'")
+        if (task_id >= self.num_tasks).any() or (task_id < -1).any():
+            bad = task_id[(task_id >= self.num_tasks) | (task_id < -1)].tolist()
+            raise ValueError(
+                f"task_id {bad} out of range: world '{sp.name}' has tasks 0..{self.num_tasks - 1} (-1: draw one)"
+            )
+        if (task_id < 0).any():  # -1 = no request: draw those (only then, so explicit tasks draw nothing)
+            drawn = torch.randint(0, self.num_tasks, (k,), generator=gen)
+            task_id = torch.where(task_id < 0, drawn, task_id)
         task = sp.tasks[task_id]
         p = self.num_pedestrians
         origin = torch.tensor([sp.bounds[0] - 0.5, sp.bounds[1] - 0.5]).expand(k, 2).clone()
@@ -673,6 +682,7 @@ class FileWorld:
                 "ped_radius": sp.ped_radius.expand(k, -1).clone(),
                 "ped_wait": sp.ped_wait.expand(k, -1).clone(),
                 "ped_mask": self._presence[task_id].clone(),
+                "task_id": task_id.clone(),
             },
             batch_size=[k],
         )

@@ -1,13 +1,46 @@
 """Write the held-out clinical-logistics benchmark world: ``python scripts/make_clinical_world.py``.
 
 The floor plan (walls, furnishings, pedestrian routes) is written out below by hand; the 30 start-goal
-tasks are drawn deterministically (``--seed``, default 2026) from named places of the floor, each kept only if
-it is in free space, reachable by the simulator's global planner and 6-24 m long along the planned path.
-The same 30 start-goal pairs are used in each of the three crowd densities (a paired design: a density's
-effect is not confounded with task difficulty); each of the 90 tasks has its own seed.
+tasks are drawn deterministically (``--seed``, default 2026) from named places of the floor. The same 30
+start-goal pairs are used in each of the three crowd densities (a paired design: a density's effect is not
+confounded with task difficulty); each of the 90 tasks has its own seed.
+
+Drawing. Attempt ``j`` draws, unconditionally and before any rule runs, a permutation of the places (its
+first two name the start and goal places) and 2 + 2 uniforms for the jitter of start and goal in their
+places' boxes from ``torch.Generator().manual_seed(seed)``, and 1 uniform for the start yaw's offset from a
+stream of its own (``manual_seed(seed + 1)``). So attempt ``j`` proposes the same task whatever the rules
+decide about earlier attempts: changing a rule changes which attempts are kept, never what a later attempt
+proposes. An attempt is a candidate if (rules in this order)
+
+1. its (start place, goal place) is not already a candidate's (only for the first 2000 attempts);
+2. start and goal are >= ``MIN_CLEARANCE`` (0.45 m) from every wall, box edge and circle, and >=
+   ``END_DISTANCE`` (0.9 m) from every route end (where pedestrians start and wait);
+3. the start is *calm*: a robot standing still at the start keeps a surface clearance (centre distance
+   minus pedestrian radius minus ``EnvConfig().robot.radius``) of >= ``CALM_CLEARANCE`` (0.3 m) from every
+   pedestrian of the high density (all of them) at t = 0, 0.1, ..., 3.0 s (the simulator's steps), the
+   pedestrians at their **scripted** positions (:func:`scripted_position`: start at ``route[0]``, walk the
+   route forth and back at ``speed``, pause ``wait`` s at each end; the social-force model's reactions,
+   acceleration and waypoint tolerance are ignored). Walls are covered by rule 2 (0.45 - 0.089 > 0.3 m).
+
+Rules 1-3 are computed in plain Python floats (IEEE binary64 with + - * / and sqrt only, all correctly
+rounded), so every machine computes the same bits; a value exactly at a bound (common: coordinates on a
+1 cm grid, walls on a 5 cm grid) counts as too close (``TIE`` margin) rather than being left to rounding.
+No rule runs the closed-loop simulator, so neither a rewrite of its dynamics or kernels nor a CPU's
+last-bit differences can change the task list. The first ``2 * 30`` candidates go, in attempt order and
+in batches, to the simulator's global planner (``backend='torch'``: the same ATen code on every machine, no
+numba kernel; one thread), and the 30 kept are the first where
+
+4. the planner reaches the goal from the start cell without crossing a blocked cell, and the planned path
+   (start, the look-ahead points down the plan's pointers, goal; summed in Python floats) is 6-24 m long.
+
+A planner value within a margin of a bound (1e-3 m for the lengths) stops the generator instead of
+deciding (see ``decide``). The length and the yaw are computed in Python floats from the plan's discrete
+pointers, so only a different plan could change them; a 1e-6 relative perturbation of the cost field
+(about 10 float32 ulps) changes none of the 60 candidates' lengths or yaws (checked for seed 2026).
+The start yaw is the planned path's initial direction plus the attempt's offset (+- 60 degrees), rounded.
 
 Output: ``src/dugmr/worlds/clinical.yaml`` (committed; no training code reads it). ``--check`` regenerates
-in memory and fails if the committed file differs.
+in memory and fails if the committed file differs (tests/test_benchmark_world.py runs it in the default suite).
 """
 
 from __future__ import annotations
@@ -18,11 +51,11 @@ import sys
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
 
 from dugmr.sim.config import EnvConfig
-from dugmr.sim.env import NavEnv
 from dugmr.sim.geometry import distance_to_circles, distance_to_segments
-from dugmr.sim.planner import BLOCKED_COST, Planner
+from dugmr.sim.planner import BLOCKED_COST, Planner, cell_costs, compose, cost_to_go_torch, next_hop
 from dugmr.sim.worlds import FileWorld, WorldSpec
 
 OUT = Path(__file__).resolve().parents[1] / "src" / "dugmr" / "worlds" / "clinical.yaml"
@@ -200,7 +233,16 @@ TASKS_PER_DENSITY = 30
 MIN_CLEARANCE = 0.45  # m, start and goal keep this far from walls, furniture and circles
 END_DISTANCE = 0.9  # m, start and goal keep this far from route ends (where pedestrians start and wait)
 CALM_STEPS, CALM_CLEARANCE = 30, 0.3  # a robot standing at the start keeps 0.3 m for 3 s (high density)
+CALM_DENSITY = "high"
 PATH_RANGE = (6.0, 24.0)  # m, planned path length (24 m at 0.22 m/s is 109 s of the 200 s timeout)
+TIE = 1e-9  # m, rules 2-3: a distance within TIE of its bound counts as too close (exact ties are common)
+# Margins of the planner values (rule 4), see decide(): far above float32 noise in the cost-to-go (~1e-5 of
+# values <= ~1e2), and no kept value comes near them (reachable starts read <= 160, the nearest length is
+# 0.09 m from a bound), so a last bit can neither flip a decision silently nor stop the generator today.
+REACH_MARGIN = 1.0  # cost units around BLOCKED_COST (Planner.reachable: start cost-to-go < BLOCKED_COST)
+PATH_MARGIN = 1e-3  # m around 6 m and 24 m
+YAW_DECIMALS = 3
+PLAN_CHUNK = 36  # candidates planned per batch (most pass rule 4: usually one batch)
 
 
 def world_dict(tasks: list[dict]) -> dict:
@@ -220,8 +262,103 @@ def world_dict(tasks: list[dict]) -> dict:
     }
 
 
+# --- rules 2-3 in plain Python floats (the same bits on every machine) --------------------------------
+
+
+def box_edges(center: list[float], size: list[float], yaw: float) -> list[list[float]]:
+    """The 4 edges [x1, y1, x2, y2] of a box (corners in WorldSpec's order; exact for yaw 0, as here)."""
+    c, s = (1.0, 0.0) if yaw == 0.0 else (math.cos(yaw), math.sin(yaw))
+    hx, hy = size[0] / 2, size[1] / 2
+    corners = [
+        (center[0] + c * lx - s * ly, center[1] + s * lx + c * ly)
+        for lx, ly in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+    ]
+    return [[*corners[i], *corners[(i + 1) % 4]] for i in range(4)]
+
+
+SEGMENTS = [w for w, _ in WALLS] + [e for c, s, y, _ in BOXES for e in box_edges(c, s, y)]
+
+
+def point_segment_distance(p: tuple[float, float], seg: list[float]) -> float:
+    x1, y1, x2, y2 = seg
+    ex, ey = x2 - x1, y2 - y1
+    u = min(1.0, max(0.0, ((p[0] - x1) * ex + (p[1] - y1) * ey) / (ex * ex + ey * ey)))
+    dx, dy = p[0] - (x1 + u * ex), p[1] - (y1 + u * ey)
+    return math.sqrt(dx * dx + dy * dy)
+
+
+def geometry_clearance(p: tuple[float, float]) -> float:
+    """Distance from ``p`` to the nearest wall, box edge or circle surface."""
+    d = min(point_segment_distance(p, s) for s in SEGMENTS)
+    for (cx, cy, r), _ in CIRCLES:
+        d = min(d, math.sqrt((p[0] - cx) ** 2 + (p[1] - cy) ** 2) - r)
+    return d
+
+
+def scripted_position(route: list[list[float]], speed: float, wait: float, t: float) -> tuple[float, float]:
+    """Where a scripted pedestrian is at time ``t`` >= 0: it starts at ``route[0]`` at t = 0, walks the route
+    to its end at ``speed``, waits ``wait`` s, walks back, waits ``wait`` s at ``route[0]``, and so on (no pause
+    at intermediate waypoints, instant speed changes)."""
+    legs = [math.sqrt((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) for a, b in zip(route[:-1], route[1:], strict=True)]
+    length = sum(legs)
+    walk = length / speed
+    tau = t % (2 * (walk + wait))
+    if tau <= walk:
+        s = speed * tau
+    elif tau <= walk + wait:
+        s = length
+    elif tau <= 2 * walk + wait:
+        s = length - speed * (tau - walk - wait)
+    else:
+        s = 0.0
+    for a, b, leg in zip(route[:-1], route[1:], legs, strict=True):
+        if s <= leg:
+            u = s / leg
+            return a[0] + u * (b[0] - a[0]), a[1] + u * (b[1] - a[1])
+        s -= leg
+    return route[-1][0], route[-1][1]
+
+
+def calm_clearance(start: tuple[float, float], robot_radius: float, dt: float) -> float:
+    """Rule 3: smallest surface clearance of a robot standing at ``start`` from the scripted pedestrians of
+    ``CALM_DENSITY`` over the first ``CALM_STEPS`` steps (t = k dt, k = 0..CALM_STEPS)."""
+    worst = math.inf
+    for route, speed, radius, wait, groups, _ in PEDESTRIANS:
+        if CALM_DENSITY not in groups:
+            continue
+        for k in range(CALM_STEPS + 1):
+            x, y = scripted_position(route, speed, wait, k * dt)
+            d = math.sqrt((x - start[0]) ** 2 + (y - start[1]) ** 2) - radius - robot_radius
+            worst = min(worst, d)
+    return worst
+
+
+ROUTE_ENDS = [r[0] for r, *_ in PEDESTRIANS] + [r[-1] for r, *_ in PEDESTRIANS]
+
+
+def end_distance(p: tuple[float, float]) -> float:
+    return min(math.sqrt((p[0] - e[0]) ** 2 + (p[1] - e[1]) ** 2) for e in ROUTE_ENDS)
+
+
+# --- rule 4: the simulator's planner (torch backend) ---------------------------------------------------
+
+
+def decide(value: float, lo: float, hi: float, margin: float, what: str) -> bool:
+    """``lo <= value <= hi``, refusing to decide when ``value`` is within ``margin`` of a bound.
+
+    Rejecting such values would only move the bound; refusing makes a machine-dependent file impossible: two
+    machines whose values differ by less than ``margin`` either decide alike or one of them stops here (and
+    the seed or the floor plan has to change). With seed 2026 the nearest planned length is 0.09 m from a
+    bound, so this does not fire today.
+    """
+    for bound in (lo, hi):
+        if math.isfinite(bound) and abs(value - bound) < margin:
+            raise RuntimeError(f"{what} = {value!r} is within {margin} of the bound {bound}: undecidable")
+    return lo <= value <= hi
+
+
 def geometry_distance(spec: WorldSpec, pts: torch.Tensor) -> torch.Tensor:
-    """Distance [N] from points [N, 2] to the nearest wall, box edge or circle."""
+    """Distance [N] from points [N, 2] to the nearest wall, box edge or circle (torch; for route checks)."""
     d = distance_to_segments(pts[None], spec.segments[None], torch.ones(1, len(spec.segments), dtype=torch.bool))
     d = d.amin(-1)[0]
     if len(spec.circles):
@@ -240,129 +377,136 @@ def route_clearance(spec: WorldSpec, route: torch.Tensor, step: float = 0.05) ->
     return float(geometry_distance(spec, torch.cat(pts)).min())
 
 
-def plan(world: FileWorld, task_ids: list[int]) -> dict[str, torch.Tensor]:
-    """The planner's tables for the given tasks (same code as the env's reset)."""
-    k = len(task_ids)
-    td = world.sample(k, torch.Generator().manual_seed(0), task_id=torch.tensor(task_ids))
-    s = {key: td.get(key) for key in td.keys()}
-    planner = Planner(world.cfg.planner, backend=world.cfg.backend)
-    s.update(planner.build(s))
-    s["_planner"] = planner  # type: ignore[assignment]
-    return s
+class Plans:
+    """The planner's tables for candidate tasks, built as the env's reset builds them (torch backend), and
+    the values rule 4 and the yaw read from them, in Python floats."""
+
+    def __init__(self, cfg: EnvConfig, draft: list[dict]) -> None:
+        world = FileWorld(cfg, WorldSpec.from_dict(world_dict(draft), where="clinical"))
+        k = len(draft)
+        s = world.sample(k, torch.Generator().manual_seed(0), task_id=torch.arange(k))
+        self.planner = Planner(cfg.planner, backend="torch")
+        tables = self.build(s)
+        rows, cols = cfg.planner.size
+        self.cols, self.cells, self.res = cols, rows * cols, cfg.planner.resolution
+        self.origin = s["origin"].tolist()
+        self.start, self.goal = s["start"][:, :2].tolist(), s["goal"].tolist()  # float32 values, as the env's
+        sr, sc = self.planner.cell_of(s["start"][:, :2], s["origin"])
+        gr, gc = self.planner.cell_of(s["goal"], s["origin"])
+        self.start_cell, self.goal_cell = (sr * cols + sc).tolist(), (gr * cols + gc).tolist()
+        self.look = tables["plan_lookahead"]
+        self.start_dist = tables["plan_dist"].gather(1, (sr * cols + sc)[:, None])[:, 0].tolist()
+
+    def build(self, s: TensorDict) -> dict[str, torch.Tensor]:
+        """Planner.build's torch path, the cell costs computed once: they depend only on the geometry and the
+        origin, which all candidates share (Planner.build would repeat them per world: ~95% of its time)."""
+        assert all(bool((s[key] == s[key][:1]).all()) for key in ("origin", "segments", "circles"))
+        cost = cell_costs(
+            {key: s[key][:1] for key in ("origin", "segments", "seg_mask", "circles", "circ_mask")}, self.planner.cfg
+        )
+        cost = cost.expand(s.batch_size[0], -1, -1).contiguous()
+        gr, gc = self.planner.cell_of(s["goal"], s["origin"])
+        dist = cost_to_go_torch(cost, torch.stack([gr, gc], dim=-1))
+        look = compose(next_hop(dist, cost), self.planner.hops)
+        return {"plan_lookahead": look, "plan_dist": dist.reshape(s.batch_size[0], -1)}
+
+    def reachable(self, i: int) -> bool:
+        return decide(self.start_dist[i], -math.inf, BLOCKED_COST, REACH_MARGIN, f"candidate {i} start cost-to-go")
+
+    def _centre(self, i: int, flat: int) -> tuple[float, float]:
+        ox, oy = self.origin[i]
+        return ox + (flat % self.cols + 0.5) * self.res, oy + (flat // self.cols + 0.5) * self.res
+
+    def path_length(self, i: int) -> float:
+        """Start, the look-ahead points down the pointers from the start cell, goal: the polyline's length."""
+        look = self.look[i].tolist()
+        cell, goal = self.start_cell[i], self.goal_cell[i]
+        length, prev = 0.0, tuple(self.start[i])
+        for _ in range(self.cells):
+            nxt = look[cell]
+            p = self._centre(i, nxt)
+            length += math.sqrt((p[0] - prev[0]) ** 2 + (p[1] - prev[1]) ** 2)
+            prev = p
+            if nxt == goal or nxt == cell:
+                break
+            cell = nxt
+        g = self.goal[i]
+        return length + math.sqrt((g[0] - prev[0]) ** 2 + (g[1] - prev[1]) ** 2)
+
+    def first_heading(self, i: int) -> float:
+        """Direction from the start to its local goal (Planner.local_goal's rule)."""
+        cell, goal = self.start_cell[i], self.goal_cell[i]
+        target = int(self.look[i, cell])
+        lg = self.goal[i] if target == goal or cell == goal else self._centre(i, target)
+        return math.atan2(lg[1] - self.start[i][1], lg[0] - self.start[i][0])
 
 
-def path_length(s: dict, i: int) -> float:
-    """Length of the planned path of world ``i``: follow the look-ahead pointers from the start cell."""
-    planner: Planner = s["_planner"]  # type: ignore[assignment]
-    rows, cols = planner.cfg.size
-    res = planner.cfg.resolution
-    origin = s["origin"][i]
-    r, c = planner.cell_of(s["start"][i : i + 1, :2], s["origin"][i : i + 1])
-    cell = int(r * cols + c)
-    gr, gc = planner.cell_of(s["goal"][i : i + 1], s["origin"][i : i + 1])
-    goal = int(gr * cols + gc)
-
-    def centre(flat: int) -> torch.Tensor:
-        return origin + (torch.tensor([flat % cols, flat // cols], dtype=torch.float32) + 0.5) * res
-
-    length, prev = 0.0, s["start"][i, :2]
-    for _ in range(rows * cols):
-        nxt = int(s["plan_lookahead"][i, cell])
-        p = centre(nxt)
-        length += float(torch.linalg.vector_norm(p - prev))
-        prev = p
-        if nxt == goal or nxt == cell:
-            break
-        cell = nxt
-    return length + float(torch.linalg.vector_norm(s["goal"][i] - prev))
+def round_yaw(yaw: float) -> float:
+    """``yaw`` wrapped to [-pi, pi] (an exact IEEE remainder) and rounded; the only libm call on the way is
+    atan2, whose last bit may differ between C libraries: refuse a value that close to a rounding boundary."""
+    yaw = math.remainder(yaw, math.tau)
+    scaled = yaw * 10**YAW_DECIMALS
+    if abs(scaled - math.floor(scaled) - 0.5) < 1e-6:
+        raise RuntimeError(f"yaw {yaw!r} is within 1e-9 rad of a rounding boundary: undecidable")
+    return round(yaw, YAW_DECIMALS)
 
 
-def reachable(s: dict) -> torch.Tensor:
-    planner: Planner = s["_planner"]  # type: ignore[assignment]
-    cols = planner.cfg.size[1]
-    r, c = planner.cell_of(s["start"][:, :2], s["origin"])
-    return s["plan_dist"].gather(1, (r * cols + c)[:, None])[:, 0] < BLOCKED_COST
-
-
-def first_heading(s: dict, i: int) -> float:
-    planner: Planner = s["_planner"]  # type: ignore[assignment]
-    lg = planner.local_goal(s["start"][i : i + 1, :2], {k: v[i : i + 1] for k, v in s.items() if k != "_planner"})
-    d = lg[0] - s["start"][i, :2]
-    return math.atan2(float(d[1]), float(d[0]))
-
-
-def start_is_calm(cfg: EnvConfig, draft: list[dict]) -> torch.Tensor:
-    """[T] bool: a robot standing still at the start keeps CALM_CLEARANCE from everything for CALM_STEPS steps
-    of the high density (pedestrians are deterministic), so no task opens with an unavoidable collision.
-    """
-    from tensordict import TensorDict
-
-    k = len(draft)
-    nav = _env_with_world(cfg, draft, k)
-    td = nav.reset(TensorDict({"task_id": torch.arange(k)}, batch_size=[k]))
-    worst = td["clearance"].reshape(k).clone()
-    for _ in range(CALM_STEPS):
-        td["action"] = torch.tensor([[-1.0, 0.0]]).expand(k, 2).clone()  # v = 0, w = 0
-        td = nav.step(td)["next"]
-        worst = torch.minimum(worst, td["clearance"].reshape(k))
-    return worst >= CALM_CLEARANCE
-
-
-def _env_with_world(cfg: EnvConfig, draft: list[dict], k: int) -> NavEnv:
-    """A NavEnv over the draft world (written to a temporary world file, loaded as the env loads any)."""
-    import dataclasses
-    import tempfile
-
-    import yaml
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "draft.yaml"
-        path.write_text(yaml.safe_dump(world_dict(draft)))
-        return NavEnv(dataclasses.replace(cfg, world_file=str(path)), num_envs=k, seed=0)
-
-
-def make_tasks(seed: int, cfg: EnvConfig, candidates: int) -> list[dict]:
-    gen = torch.Generator().manual_seed(seed)
+def draw_candidates(seed: int, cfg: EnvConfig, count: int) -> list[dict]:
+    """The first ``count`` attempts that pass rules 1-3 (see the module docstring)."""
+    gen = torch.Generator().manual_seed(seed)  # places and jitter (the earlier generator's draws, now every time)
+    gen_yaw = torch.Generator().manual_seed(seed + 1)  # yaw offsets: a stream of their own, one per attempt
     names = list(PLACES)
-    probe = WorldSpec.from_dict(
-        world_dict([{"start": [9.0, 8.0, 0.0], "goal": [9.0, 1.2], "group": "high"}]), where="clinical"
-    )
-    ends = torch.stack([r[0] for r in probe.routes] + [r[-1] for r in probe.routes])  # where pedestrians wait
-    pairs: list[tuple[list[float], list[float]]] = []
+    out: list[dict] = []
     used: set[tuple[str, str]] = set()
     attempts = 0
-    while len(pairs) < candidates:
+    while len(out) < count:
         attempts += 1
         if attempts > 5000:
-            raise RuntimeError(f"only {len(pairs)} tasks found")
+            raise RuntimeError(f"only {len(out)} candidates found")
+        # every draw of the attempt first, unconditionally
         a, b = torch.randperm(len(names), generator=gen)[:2].tolist()
+        u = (torch.rand(4, generator=gen) * 2 - 1).tolist()
+        yaw_offset = (float(torch.rand(1, generator=gen_yaw)) * 2 - 1) * math.pi / 3
+        pts = []
+        for n, (ux, uy) in ((names[a], u[0:2]), (names[b], u[2:4])):
+            c, h = PLACES[n]
+            pts.append((round(c[0] + h[0] * ux, 2), round(c[1] + h[1] * uy, 2)))
+        # rule 1
         if (names[a], names[b]) in used and attempts < 2000:
             continue
-        pts = []
-        for n in (names[a], names[b]):
-            c, h = PLACES[n]
-            u = torch.rand(2, generator=gen) * 2 - 1
-            pts.append([round(c[0] + h[0] * float(u[0]), 2), round(c[1] + h[1] * float(u[1]), 2)])
-        xy = torch.tensor(pts)
-        if float(geometry_distance(probe, xy).min()) < MIN_CLEARANCE:
+        # rule 2
+        if min(geometry_clearance(p) for p in pts) < MIN_CLEARANCE + TIE:
             continue
-        if float(torch.cdist(xy, ends).min()) < END_DISTANCE:
+        if min(end_distance(p) for p in pts) < END_DISTANCE + TIE:
             continue
-        pairs.append((pts[0], pts[1]))
+        # rule 3
+        if calm_clearance(pts[0], cfg.robot.radius, cfg.dt) < CALM_CLEARANCE + TIE:
+            continue
+        out.append({"start": pts[0], "goal": pts[1], "yaw_offset": yaw_offset, "attempt": attempts})
         used.add((names[a], names[b]))
-    # Planner checks and headings (heading: along the planned path, +- 60 degrees, rounded).
-    draft = [{"start": [*p[0], 0.0], "goal": p[1], "group": "high"} for p in pairs]
-    world = FileWorld(cfg, WorldSpec.from_dict(world_dict(draft), where="clinical"))
-    s = plan(world, list(range(len(draft))))
-    ok = reachable(s) & start_is_calm(cfg, draft)
-    tasks = []
-    for i, t in enumerate(draft):
-        length = path_length(s, i)
-        if not bool(ok[i]) or not PATH_RANGE[0] <= length <= PATH_RANGE[1]:
-            continue
-        yaw = first_heading(s, i) + (float(torch.rand(1, generator=gen)) * 2 - 1) * math.pi / 3
-        yaw = math.atan2(math.sin(yaw), math.cos(yaw))
-        tasks.append({"start": [t["start"][0], t["start"][1], round(yaw, 3)], "goal": t["goal"], "_len": length})
+    return out
+
+
+def make_tasks(seed: int, cfg: EnvConfig, candidates: int, want: int = TASKS_PER_DENSITY) -> list[dict]:
+    """The first ``want`` candidates (rules 1-3) that pass rule 4, in attempt order, with their yaw and
+    planned path length. Planned in chunks until enough pass: a world's tables do not depend on the other
+    worlds of its batch, and the relaxation's time grows with the batch."""
+    cands = draw_candidates(seed, cfg, candidates)
+    tasks: list[dict] = []
+    for lo in range(0, len(cands), PLAN_CHUNK):
+        chunk = cands[lo : lo + PLAN_CHUNK]
+        draft = [{"start": [*c["start"], 0.0], "goal": list(c["goal"]), "group": "high"} for c in chunk]
+        plans = Plans(cfg, draft)
+        for i, c in enumerate(chunk):
+            if not plans.reachable(i):
+                continue
+            length = plans.path_length(i)
+            if not decide(length, *PATH_RANGE, PATH_MARGIN, f"candidate {lo + i} planned path length"):
+                continue
+            yaw = round_yaw(plans.first_heading(i) + c["yaw_offset"])
+            tasks.append({"start": [*c["start"], yaw], "goal": list(c["goal"]), "_len": length, "_cand": lo + i})
+            if len(tasks) == want:
+                return tasks
     return tasks
 
 
@@ -411,29 +555,45 @@ def render_yaml(tasks: list[dict], seed: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def generate(seed: int = 2026) -> str:
+    """The world file's text for ``seed``, validated (the world loads; routes clear the geometry)."""
+    import yaml
+
+    # Draw more candidates than needed (some fail the planner checks); the first 30 that pass are kept.
+    cfg = EnvConfig(max_steps=2000, backend="torch")  # torch planner: no numba, the same code on every machine
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # elementwise ops give the same bits on any thread count; one is 5-10x faster here
+    try:
+        tasks = make_tasks(seed, cfg, candidates=2 * TASKS_PER_DENSITY)
+    finally:
+        torch.set_num_threads(threads)
+    if len(tasks) < TASKS_PER_DENSITY:
+        raise RuntimeError(f"only {len(tasks)} drawn tasks passed the planner checks")
+    text = render_yaml(tasks[:TASKS_PER_DENSITY], seed)
+    spec = WorldSpec.from_dict(yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader)), where="clinical")
+    FileWorld(cfg, spec)
+    for j, r in enumerate(spec.routes):
+        c = route_clearance(spec, r)
+        if c <= float(spec.ped_radius[j]) + 0.02:
+            raise RuntimeError(
+                f"pedestrian {j} route passes {c:.3f} m from the geometry (radius {float(spec.ped_radius[j])})"
+            )
+    return text
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--out", default=str(OUT))
     ap.add_argument("--check", action="store_true", help="fail if the committed file differs")
     args = ap.parse_args()
-    # Draw more candidates than needed (some fail the planner checks); the first 30 that pass are kept.
-    tasks = make_tasks(args.seed, EnvConfig(max_steps=2000), candidates=2 * TASKS_PER_DENSITY)
-    if len(tasks) < TASKS_PER_DENSITY:
-        sys.exit(f"only {len(tasks)} drawn tasks passed the planner checks")
-    text = render_yaml(tasks[:TASKS_PER_DENSITY], args.seed)
-    spec = WorldSpec.from_dict(__import__("yaml").safe_load(text), where="clinical")
-    FileWorld(EnvConfig(max_steps=2000), spec)
-    for j, r in enumerate(spec.routes):
-        c = route_clearance(spec, r)
-        if c <= float(spec.ped_radius[j]) + 0.02:
-            sys.exit(f"pedestrian {j} route passes {c:.3f} m from the geometry (radius {float(spec.ped_radius[j])})")
+    text = generate(args.seed)
     if args.check:
         same = Path(args.out).read_text() == text
         print("clinical.yaml is up to date" if same else "clinical.yaml differs from the generator's output")
         sys.exit(0 if same else 1)
     Path(args.out).write_text(text)
-    print(f"wrote {args.out}: {len(spec.tasks)} tasks, {len(spec.routes)} pedestrians")
+    print(f"wrote {args.out}: {text.count('seed: ')} tasks, {len(PEDESTRIANS)} pedestrians")
 
 
 if __name__ == "__main__":

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import collections
-import subprocess
-import sys
+import difflib
+import importlib.util
 import textwrap
 from pathlib import Path
 
@@ -193,16 +193,64 @@ def test_no_training_config_or_code_names_the_benchmark_world():
         assert "clinical" not in f.read_text(), f
 
 
-@pytest.mark.slow
-def test_generator_reproduces_the_committed_file():
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "make_clinical_world.py"), "--check"],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+# --- the generator (scripts/make_clinical_world.py) -------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def generator():
+    path = ROOT / "scripts" / "make_clinical_world.py"
+    mod_spec = importlib.util.spec_from_file_location("make_clinical_world", path)
+    mod = importlib.util.module_from_spec(mod_spec)
+    mod_spec.loader.exec_module(mod)
+    return mod
+
+
+def test_generator_reproduces_the_committed_file(generator):
+    """``make_clinical_world.py --check`` in process (about 1-2 s: no closed-loop simulation, see the script)."""
+    text = generator.generate(2026)
+    committed = WORLD.read_text()
+    diff = difflib.unified_diff(committed.splitlines(), text.splitlines(), "committed", "generated", lineterm="")
+    assert committed == text, "regenerate: python scripts/make_clinical_world.py\n" + "\n".join(list(diff)[:12])
+
+
+def test_scripted_pedestrian_position_by_hand(generator):
+    pos = generator.scripted_position
+    # 4 m route at 1 m/s, 2 s wait: walks 0-4 s, waits 4-6 s at the end, walks back 6-10 s, waits 10-12 s
+    route = [[0.0, 0.0], [4.0, 0.0]]
+    for t, x in [(0, 0), (1, 1), (4, 4), (5, 4), (7, 3), (10, 0), (11, 0), (13, 1)]:
+        assert pos(route, 1.0, 2.0, t) == pytest.approx((x, 0.0), abs=1e-12), t
+    # bent route, 3 m + 4 m at 2 m/s, 1 s wait: no pause at the corner
+    route = [[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]]
+    for t, xy in [(1, (2, 0)), (2, (3, 1)), (4, (3, 4)), (5, (3, 3)), (6, (3, 1)), (7.5, (1, 0)), (8.5, (0, 0))]:
+        assert pos(route, 2.0, 1.0, t) == pytest.approx(xy, abs=1e-12), t
+
+
+def test_committed_starts_are_calm_against_the_scripted_pedestrians(spec, generator):
+    """Rule 3, recomputed in numpy: >= 0.3 m surface clearance from every pedestrian for 3 s."""
+    robot = EnvConfig().robot.radius
+    starts = spec.tasks[:, :2].double().numpy()
+    for route, speed, radius, wait, groups, _ in generator.PEDESTRIANS:
+        assert "high" in groups
+        for k in range(31):
+            p = np.array(generator.scripted_position(route, speed, wait, 0.1 * k))
+            assert (np.linalg.norm(starts - p, axis=-1) - radius - robot >= 0.3).all()
+
+
+def test_a_stricter_rule_does_not_change_what_later_attempts_draw(generator, monkeypatch):
+    """Every attempt draws all its numbers before any rule runs: candidates common to two rule sets agree."""
+    cfg = EnvConfig(max_steps=2000)
+    default = {c["attempt"]: c for c in generator.draw_candidates(2026, cfg, 40)}
+    monkeypatch.setattr(generator, "CALM_CLEARANCE", 0.6)
+    strict = {c["attempt"]: c for c in generator.draw_candidates(2026, cfg, 40)}
+    common = default.keys() & strict.keys()
+    assert len(common) >= 10 and strict.keys() != default.keys()
+    assert all(default[j] == strict[j] for j in common)
+
+
+def test_decide_refuses_values_at_a_bound(generator):
+    assert generator.decide(7.0, 6.0, 24.0, 1e-3, "x") and not generator.decide(5.9, 6.0, 24.0, 1e-3, "x")
+    with pytest.raises(RuntimeError, match="undecidable"):
+        generator.decide(6.0005, 6.0, 24.0, 1e-3, "x")
 
 
 # --- the densities extension of the world-file format -------------------------------------------------

@@ -48,7 +48,7 @@ def rollout(run: Path, controller: str, benchmark: str, tasks: list[int], max_st
         spec = select_tasks(bm)
         chosen = spec  # the whole benchmark batch, as stage=evaluate runs it (a batch's noise depends on its tasks)
         env_cfg.update(max_steps=max_steps, world_file=str(resolve_world_file(str(bm.world_file))))
-        env_seed = batch_seed(int(bm.seed), [t["seed"] for t in chosen])
+        env_seed = batch_seed(int(bm.seeds[0]), [t["seed"] for t in chosen])  # the first evaluation seed
         n = len(chosen)
     else:
         env_cfg.update(max_steps=max_steps)
@@ -78,6 +78,8 @@ def rollout(run: Path, controller: str, benchmark: str, tasks: list[int], max_st
         ctrl = PolicyController(load_policy(run / "nominal.pt", req["observation"], env))
     base = env.base_env
     st = base.world_state()
+    if world and st["task_id"].tolist() != [t["task"] for t in chosen]:
+        raise RuntimeError("the env did not run the requested tasks")
     geo = [
         {
             "seg": st["segments"][i][st["seg_mask"][i]].clone(),

@@ -84,8 +84,9 @@ def test_cli_stop_on_clinical_writes_records_and_summary(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env={**os.environ}, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     recs = read_records(tmp_path)
-    assert [r["task"] for r in recs] == [0, 1, 30, 31, 60, 61]
-    assert [r["density"] for r in recs] == ["low"] * 2 + ["medium"] * 2 + ["high"] * 2
+    # the default evaluation seeds: every task once per seed, seed by seed
+    assert [(r["eval_seed"], r["task"]) for r in recs] == [(s, t) for s in (0, 1, 2) for t in (0, 1, 30, 31, 60, 61)]
+    assert [r["density"] for r in recs] == (["low"] * 2 + ["medium"] * 2 + ["high"] * 2) * 3
     for r in recs:
         assert r["outcome"] in ("collision", "timeout")  # a robot that never moves cannot arrive
         assert r["path_length_m"] == 0.0 and r["mean_speed_mps"] == 0.0
@@ -94,9 +95,13 @@ def test_cli_stop_on_clinical_writes_records_and_summary(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["success_rate"] == 0.0 and s["mean_success_speed"] is None
     assert s["success_rate"] + s["collision_rate"] + s["timeout_rate"] == pytest.approx(1.0)
-    assert s["episodes"] == 6 and s["method"] == "stop" and s["benchmark"] == "clinical"
+    assert s["episodes"] == 18 and s["method"] == "stop" and s["benchmark"] == "clinical"
+    assert s["eval_seeds"] == [0, 1, 2] and s["seeds"] == [0, 1, 2]
+    assert s["ci_method"].startswith("task-cluster bootstrap")
+    assert set(s["seed_spread"]["timeout"]["per_seed"]) == {"0", "1", "2"}
+    assert s["machine"]["cpu_model"] and s["machine"]["torch"]
     assert sorted(s["per_density"]) == ["high", "low", "medium"]
-    assert all(d["episodes"] == 2 for d in s["per_density"].values())
+    assert all(d["episodes"] == 6 for d in s["per_density"].values())
     assert s["config"]["benchmark"]["max_steps"] == 15 and s["config"]["controller"]["name"] == "stop"
     assert (tmp_path / "config.yaml").is_file()
 
@@ -115,7 +120,7 @@ def test_stage_defaults_compose_and_other_stages_unchanged(tmp_path):
 
 
 def test_stage_is_deterministic_for_a_seed(tmp_path):
-    over = ["benchmark.tasks_per_density=1", "benchmark.max_steps=12", "benchmark.densities=[high]"]
+    over = ["benchmark.tasks_per_density=1", "benchmark.max_steps=12", "benchmark.densities=[high]", "benchmark.seeds=[4]"]
     a, b = tmp_path / "a", tmp_path / "b"
     evaluate.run(compose_cfg(a, *over))
     evaluate.run(compose_cfg(b, *over))
@@ -174,7 +179,7 @@ def test_task_selection():
     assert [(t["task"], t["density"], t["seed"]) for t in sel] == [(5, "low", 5), (65, "high", 65)]
     with pytest.raises(ValueError, match="densities"):
         evaluate.select_tasks({**bm, "densities": ["crowded"], "tasks_per_density": None})
-    proc = {"kind": "procedural", "episodes": 4, "seed": 10007, "densities": ["procedural"], "tasks": None}
+    proc = {"kind": "procedural", "episodes": 4, "world_seed": 10007, "densities": ["procedural"], "tasks": None}
     assert [t["task"] for t in evaluate.select_tasks({**proc, "tasks_per_density": None})] == [0, 1, 2, 3]
     with pytest.raises(ValueError, match="episodes"):
         evaluate.select_tasks({**proc, "tasks_per_density": 2})
@@ -291,6 +296,19 @@ def test_procedural_benchmark_matches_the_nominal_eval():
     assert s["mean_success_speed"] == pytest.approx(theirs["eval/speed"], abs=1e-5)
 
 
+def test_procedural_evaluation_seeds_keep_the_worlds_and_change_the_noise():
+    n, steps, tasks = 4, 30, [{"task": i} for i in range(4)]
+    env = make_env(num_envs=n, seed=0)
+    starts, scans = [], []
+    for noise_seed in (1, 2):
+        evaluate.run_batch(env, ScanTurner(), tasks, noise_seed, 1, False, world_seed=10007)
+        starts.append(env.world_state()["start"].clone())
+        recs = evaluate.run_batch(env, ScanTurner(), tasks, noise_seed, steps, False, world_seed=10007)
+        scans.append([r["path_length_m"] for r in recs])
+    assert torch.equal(starts[0], starts[1])  # the same worlds (tasks) under both evaluation seeds
+    assert scans[0] != scans[1]  # another noise stream: the scan-driven controller drives differently
+
+
 # --- report --------------------------------------------------------------------------------------------
 
 
@@ -377,7 +395,9 @@ def test_evaluation_trajectories_feed_the_report_figure(tmp_path):
     evaluate.run(cfg)
     d = np.load(tmp_path / "ev" / "trajectories.npz")
     recs = [json.loads(x) for x in (tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()]
-    assert d["task"].tolist() == [r["task"] for r in recs] == [0, 30, 60]
+    first = [r for r in recs if r["eval_seed"] == 0]  # trajectories: the first evaluation seed's episodes
+    assert d["task"].tolist() == [r["task"] for r in first] == [0, 30, 60]
+    assert len(recs) == 9
     assert d["robot"].shape[0] == 3 and np.isfinite(d["robot"][:, 0]).all()
     # the stop controller never moves: its path is its start point, for every recorded step
     steps = np.isfinite(d["robot"][0, :, 0]).sum()

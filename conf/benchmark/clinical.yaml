@@ -10,5 +10,6 @@ collision_distance: 0.19      # m, robot centre to the nearest surface (0.101 m 
 densities: [low, medium, high]
 tasks: null                   # null = every task of the selected densities; or a list of task ids
 tasks_per_density: null       # null = all 30; a small number for smoke runs (the first n of each density)
-seed: 0                       # benchmark seed: mixed with the tasks' own seeds into the env's noise stream
+seeds: [0, 1, 2]              # evaluation seeds: each reruns every task with another noise stream (LiDAR noise and
+                              # dropouts; the scripted pedestrians then meet another robot path); tasks stay fixed
 batch_size: null              # envs simulated together; null = every selected task in one batch

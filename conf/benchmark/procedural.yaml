@@ -11,5 +11,6 @@ densities: [procedural]
 tasks: null                   # must stay null: choose fewer episodes with `episodes` (a smaller batch)
 tasks_per_density: null
 episodes: 64                  # = the nominal stage's eval.episodes
-seed: 10007
+world_seed: 10007             # which worlds: the env's seed before the reset that draws them (the validation set)
+seeds: [0, 1, 2]              # evaluation seeds: the noise stream after that reset (the worlds stay fixed)
 batch_size: null              # must stay null (one batch of `episodes` envs) to reproduce the nominal eval set

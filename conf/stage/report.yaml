@@ -5,8 +5,19 @@ name: report
 _target_: dugmr.stages.report.run
 runs: ["runs/evaluate/*"]     # globs of run directories (or of summary.json files)
 benchmark: clinical           # only summaries of this benchmark; null = all
-output: docs/results_table.md
-output_tex: docs/results_table.tex   # Table I's layout as LaTeX (booktabs); null = skip
+# Outputs go under runs/ by default; the committed docs are regenerated only when asked (docs/benchmark.md):
+#   stage.output=docs/results_table.md stage.output_tex=docs/results_table.tex stage.figures=docs/figures
+output: runs/report/results_table.md
+output_tex: runs/report/results_table.tex   # Table I's layout as LaTeX (booktabs); null = skip
+allow_empty: false            # no matching run is an error (an empty table would replace a real one)
+# Runs of the same method (summary "method") and benchmark are pooled into one row (evaluation seeds,
+# training seeds). Paired tests, SR and CR, for each [a, b] whose methods both have runs:
+comparisons:
+  - [policy (dugm), dugm + recovery]
+  - [dugm + stop-on-risk, dugm + recovery]
+  - [orca, dugm + recovery]
+  - [dwa, dugm + recovery]
+  - [mppi, dugm + recovery]
 # our method (summary's "method") -> the paper's Table I row it reproduces
 paper_rows:
   dwa: DWA
@@ -25,5 +36,5 @@ paper_rows:
 # Figures (null = none): outcome bars per density (outcomes_<benchmark>.png) and, for the tasks below, every
 # run's robot path in its own colour with the pedestrians' paths (trajectories_<benchmark>.png; needs the
 # runs' trajectories.npz, written by stage=evaluate)
-figures: docs/figures
+figures: runs/report/figures
 trajectory_tasks: [3, 45, 75]   # clinical: one low (0-29), medium (30-59) and high (60-89) density task

@@ -22,6 +22,8 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 
+from dugmr.benchmark import stats
+
 OUTCOMES = ("success", "collision", "timeout")
 _RUNNING = -1
 NEAR_PED_DISTANCE = 0.45  # m, robot centre to the nearest pedestrian surface (docs/metrics.md)
@@ -226,10 +228,21 @@ def _rates(records: list[Mapping[str, Any]]) -> dict[str, Any]:
         )
     near = [r for r in records if r.get("near_ped_steps") is not None]
     rec = [r for r in records if r.get("recovery_activations") is not None]
+    # Several episodes of one task (evaluation seeds, training seeds) are correlated: intervals then resample
+    # whole tasks (benchmark/stats.py); one episode per task keeps the Wilson score interval.
+    clustered = len({r.get("task", f"#{i}") for i, r in enumerate(records)}) < n
+    if clustered:
+        cis = {k: stats.cluster_bootstrap_ci(records, stats.outcome_indicator(k)) for k in OUTCOMES}
+    else:
+        cis = {k: _ci(count[k], n) for k in OUTCOMES}
     out.update(
-        success_rate_ci95=_ci(count["success"], n),
-        collision_rate_ci95=_ci(count["collision"], n),
-        timeout_rate_ci95=_ci(count["timeout"], n),
+        success_rate_ci95=cis["success"],
+        collision_rate_ci95=cis["collision"],
+        timeout_rate_ci95=cis["timeout"],
+        ci_method="task-cluster bootstrap (percentile)" if clustered else "Wilson score",
+        mean_success_speed_ci95=stats.cluster_bootstrap_ci(records, stats.success_speed),
+        seeds=sorted({r["eval_seed"] for r in records if r.get("eval_seed") is not None}) or None,
+        seed_spread={k: stats.seed_spread(records, k) for k in OUTCOMES},
         mean_time_to_goal=_mean(_vals(succ, "time_to_goal_s")),
         mean_path_length=_mean(_vals(records, "path_length_m")),
         mean_success_path_efficiency=_mean(_vals(succ, "path_efficiency")),

@@ -18,9 +18,18 @@ Steps (docs/benchmark.md):
    successful speed, the crowd-navigation metrics of docs/metrics.md, overall and per density, and the
    resolved config) and ``run_dir/config.yaml``.
 
-Determinism: a batch's env is seeded with a hash of the benchmark seed and the seeds of the batch's tasks
-(the env has one noise generator per batch, so a task's LiDAR noise depends on its batch: with the default
-``batch_size: null`` every run of the same task list is identical).
+Evaluation seeds (``benchmark.seeds``, default ``[0, 1, 2]``): the tasks stay fixed and each seed gives the
+whole task list again with another noise stream (LiDAR noise level, dropouts and per-beam noise; the
+pedestrians are scripted and react to the robot, so they differ once the robot's path does). For seed ``s`` a
+batch's env is seeded with a hash of ``s`` and the seeds of the batch's tasks (one noise generator per batch,
+so a task's noise depends on its batch: with the default ``batch_size: null`` every run of the same task list
+and seed is identical on one machine). Procedural tasks are the worlds drawn after seeding with
+``benchmark.world_seed``; the noise generator is reseeded with the evaluation seed after that reset.
+Closed-loop episodes are chaotic: a last-bit difference (another CPU, another compiled code path) changes
+episodes, so results are reported over seeds with intervals (docs/benchmark.md, "Seeds and intervals").
+
+Every record carries ``eval_seed`` and the task id the simulator reports having run (``truth/task_id``); a
+mismatch with the requested task is an error, so a run cannot silently measure other tasks.
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
 from dugmr.benchmark import trajectories as traj_io
+from dugmr.benchmark.machine import machine_info
 from dugmr.benchmark.metrics import NEAR_PED_DISTANCE, EpisodeMetrics, summarize
 from dugmr.benchmark.trajectories import TrajectoryRecorder
 from dugmr.envs import make_env
@@ -72,7 +82,7 @@ def select_tasks(bm: DictConfig | dict) -> list[dict[str, Any]]:
             raise ValueError("benchmark=procedural: set benchmark.episodes=<n>, not tasks / tasks_per_density")
         n = int(bm.get("episodes"))  # type: ignore[arg-type]  # checked above
         name = densities[0] if densities else "procedural"
-        return [{"task": i, "density": name, "seed": int(bm["seed"])} for i in range(n)]
+        return [{"task": i, "density": name, "seed": int(bm["world_seed"])} for i in range(n)]
     spec = WorldSpec.load(resolve_world_file(str(bm["world_file"])))
     unknown = sorted(set(densities) - set(spec.task_group))
     if unknown:
@@ -94,10 +104,30 @@ def select_tasks(bm: DictConfig | dict) -> list[dict[str, Any]]:
     return out
 
 
-def batch_seed(benchmark_seed: int, task_seeds: list[int]) -> int:
-    """The env seed of a batch: a stable hash of the benchmark seed and its tasks' seeds."""
-    text = json.dumps([int(benchmark_seed), [int(s) for s in task_seeds]])
+def batch_seed(eval_seed: int, task_seeds: list[int]) -> int:
+    """The env (noise) seed of a batch: a stable hash of the evaluation seed and its tasks' seeds."""
+    text = json.dumps([int(eval_seed), [int(s) for s in task_seeds]])
     return int(hashlib.sha256(text.encode()).hexdigest()[:12], 16)
+
+
+def eval_seeds(bm: DictConfig | dict) -> list[int]:
+    """``benchmark.seeds``: distinct non-negative integers (the old single ``benchmark.seed`` is refused)."""
+    if bm.get("seed") is not None:
+        raise ValueError(
+            "benchmark.seed was replaced by benchmark.seeds (a list of evaluation seeds, e.g. [0, 1, 2]) and, "
+            "for procedural worlds, benchmark.world_seed (which worlds)"
+        )
+    seeds = bm.get("seeds")
+    if seeds is None or isinstance(seeds, (str, int)) or len(seeds) == 0:
+        raise ValueError(f"benchmark.seeds must be a non-empty list of integers >= 0, got {seeds!r}")
+    out = []
+    for x in seeds:
+        if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+            raise ValueError(f"benchmark.seeds: {x!r} is not an integer >= 0")
+        out.append(int(x))
+    if len(set(out)) != len(out):
+        raise ValueError(f"benchmark.seeds has duplicates: {out}")
+    return out
 
 
 def controller_class(node: DictConfig) -> type:
@@ -120,6 +150,7 @@ def env_requirements(cls: type, node: DictConfig, cfg: DictConfig) -> dict[str, 
         "observation_config": None,
         "tracker_config": tracker_cfg,
         "tracks": bool(getattr(cls, "needs_tracks", False)),
+        "train_seed": None,  # a learned controller's training seed, from the config saved beside it
     }
     if _is_policy(cls):
         path = policy_checkpoint(node)
@@ -134,6 +165,7 @@ def env_requirements(cls: type, node: DictConfig, cfg: DictConfig) -> dict[str, 
                     saved = c
                     break
         if saved is not None:  # the settings the policy was trained with
+            req["train_seed"] = int(saved.seed) if saved.get("seed") is not None else None
             req["observation_config"] = resolved(saved.observation)
             if saved.get("perception") is not None:
                 req["tracker_config"] = resolved(saved.perception)
@@ -199,16 +231,27 @@ def run_batch(
     near_ped_distance: float = NEAR_PED_DISTANCE,
     trajectories: list[dict[str, Any]] | None = None,
     trajectory_stride: int = 5,
+    world_seed: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run one episode per env slot (slot i: ``tasks[i]``) and return their records (and, when
     ``trajectories`` is a list, append the batch's recorded trajectories to it)."""
     k = len(tasks)
     base = getattr(env, "base_env", env)
-    env.set_seed(int(seed))
-    reset_td = (
-        TensorDict({"task_id": torch.tensor([t["task"] for t in tasks])}, batch_size=[k]) if world_tasks else None
-    )
-    td = env.reset(reset_td)
+    if world_tasks:
+        env.set_seed(int(seed))
+        td = env.reset(TensorDict({"task_id": torch.tensor([t["task"] for t in tasks])}, batch_size=[k]))
+    elif world_seed is None:  # procedural, one seed for worlds and noise (the nominal stage's validation loop)
+        env.set_seed(int(seed))
+        td = env.reset()
+    else:  # procedural: the worlds come from the world seed, the noise after them from the evaluation seed
+        env.set_seed(int(world_seed))
+        td = env.reset()
+        env.set_seed(int(seed))
+    ran = base.world_state()["task_id"].tolist()
+    asked = [int(t["task"]) for t in tasks] if world_tasks else [-1] * k
+    if ran != asked:
+        bad = [i for i in range(k) if ran[i] != asked[i]]
+        raise RuntimeError(f"the env ran tasks {[ran[i] for i in bad]} where {[asked[i] for i in bad]} were asked")
     controller.reset(None)
     metrics = EpisodeMetrics(td, base.cfg.dt, near_ped_distance)
     state = base.world_state()
@@ -250,6 +293,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if bm is None:
         raise ValueError("stage=evaluate needs benchmark=<name> (conf/benchmark/: clinical, procedural)")
     cls = controller_class(node)
+    seeds = eval_seeds(bm)
+    world_tasks = bm.get("kind") != "procedural"
+    tasks = select_tasks(bm)  # validates the selection before anything is written
+    size = bm.get("batch_size")
+    if not world_tasks and size is not None and int(size) < len(tasks):
+        raise ValueError("benchmark=procedural runs its episodes in one batch (batch_size: null)")
     run_dir = Path(str(cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
@@ -257,7 +306,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     seed_everything(int(cfg.seed))
 
     req = env_requirements(cls, node, cfg)
-    world_tasks = bm.get("kind") != "procedural"
     env_cfg = resolved(cfg.env)
     env_cfg.update(
         max_steps=int(bm.max_steps),
@@ -265,65 +313,78 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         collision_distance=float(bm.collision_distance),
         world_file=str(resolve_world_file(str(bm.world_file))) if world_tasks else None,
     )
-    tasks = select_tasks(bm)
-    size = bm.get("batch_size")
-    if not world_tasks and size is not None and int(size) < len(tasks):
-        raise ValueError("benchmark=procedural runs its episodes in one batch (batch_size: null)")
     size = len(tasks) if size is None else int(size)
     chunks = [tasks[i : i + size] for i in range(0, len(tasks), size)]
     method = method_name(node, req["observation"])
-    print(f"evaluate: {method} on {bm.name}: {len(tasks)} episodes in {len(chunks)} batch(es) -> {run_dir}", flush=True)
+    print(
+        f"evaluate: {method} on {bm.name}: {len(tasks)} tasks x {len(seeds)} seed(s) {seeds} in "
+        f"{len(chunks)} batch(es) each -> {run_dir}",
+        flush=True,
+    )
 
     records: list[dict[str, Any]] = []
     save_traj = bool(st.get("save_trajectories", True))
     stride = int(st.get("trajectory_stride", 5))
     parts: list[dict[str, Any]] | None = [] if save_traj else None
+    part_records: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     env_steps = 0
-    for j, chunk in enumerate(chunks):
-        seed = batch_seed(int(bm.seed), [t["seed"] for t in chunk]) if world_tasks else int(bm.seed)
-        env = make_env(
-            num_envs=len(chunk),
-            observation=req["observation"],
-            device=cfg.device,
-            seed=seed,
-            config=env_cfg,
-            observation_config=req["observation_config"],
-            tracker_config=req["tracker_config"],
-            tracks=req["tracks"],
-        )
-        controller = build_controller(cls, node, env, req["observation"])
-        recs = run_batch(
-            env,
-            controller,
-            chunk,
-            seed,
-            int(bm.max_steps) + 1,
-            world_tasks,
-            progress_every=int(st.get("progress_every", 0)) if st.get("progress", True) else 0,
-            label=f" [{j + 1}/{len(chunks)}]" if len(chunks) > 1 else "",
-            near_ped_distance=float(st.get("near_ped_distance", NEAR_PED_DISTANCE)),
-            trajectories=parts,
-            trajectory_stride=stride,
-        )
-        env_steps += max(r["steps"] for r in recs) * len(chunk)
-        records += recs
-        env.close()
+    for s_i, eval_seed in enumerate(seeds):
+        for j, chunk in enumerate(chunks):
+            seed = batch_seed(eval_seed, [t["seed"] for t in chunk] if world_tasks else [int(bm.world_seed)])
+            env = make_env(
+                num_envs=len(chunk),
+                observation=req["observation"],
+                device=cfg.device,
+                seed=seed,
+                config=env_cfg,
+                observation_config=req["observation_config"],
+                tracker_config=req["tracker_config"],
+                tracks=req["tracks"],
+            )
+            controller = build_controller(cls, node, env, req["observation"])
+            # trajectories of the first seed only (the report's figures); every seed's records
+            traj = parts if s_i == 0 else None
+            recs = run_batch(
+                env,
+                controller,
+                [{**t, "eval_seed": eval_seed, "train_seed": req["train_seed"]} for t in chunk],
+                seed,
+                int(bm.max_steps) + 1,
+                world_tasks,
+                progress_every=int(st.get("progress_every", 0)) if st.get("progress", True) else 0,
+                label=f" [seed {eval_seed}, batch {j + 1}/{len(chunks)}]",
+                near_ped_distance=float(st.get("near_ped_distance", NEAR_PED_DISTANCE)),
+                trajectories=traj,
+                trajectory_stride=stride,
+                world_seed=None if world_tasks else int(bm.world_seed),
+            )
+            if traj is not None:
+                part_records += recs
+            env_steps += max(r["steps"] for r in recs) * len(chunk)
+            records += recs
+            env.close()
     wall = time.perf_counter() - t0
 
     with open(run_dir / str(st.episodes_file), "w") as f:
         for r in records:
             f.write(json.dumps(r) + "\n")
     if parts:
-        traj_io.save(run_dir / "trajectories.npz", parts, records, stride, float(env_cfg.get("dt", 0.1)))
+        traj_io.save(run_dir / "trajectories.npz", parts, part_records, stride, float(env_cfg.get("dt", 0.1)))
     summary = {
         "method": method,
         "controller": str(node.get("name")),
         "benchmark": str(bm.name),
         "observation": req["observation"],
+        "eval_seeds": seeds,
+        "train_seed": req["train_seed"],
+        "world_file_sha256": (
+            hashlib.sha256(Path(str(env_cfg["world_file"])).read_bytes()).hexdigest() if world_tasks else None
+        ),
         **summarize(records),
         "wall_time_s": round(wall, 2),
         "env_steps_per_s": round(env_steps / wall, 1) if wall > 0 else None,
+        "machine": machine_info(),
         "config": resolved(cfg),
     }
     (run_dir / str(st.summary_file)).write_text(json.dumps(summary, indent=2) + "\n")
@@ -331,11 +392,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     def pct(x: float | None) -> str:
         return "n/a" if x is None else f"{100 * x:.1f}%"
 
+    def iv(key: str) -> str:
+        ci = summary.get(f"{key}_ci95")
+        return "" if not ci else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
     speed = summary["mean_success_speed"]
     print(
-        f"evaluate: {method} on {bm.name} ({summary['episodes']} episodes, {wall:.1f} s): "
-        f"SR {pct(summary['success_rate'])} CR {pct(summary['collision_rate'])} TR {pct(summary['timeout_rate'])} "
-        f"v {'n/a' if speed is None else f'{speed:.3f}'} m/s -> {run_dir / str(st.summary_file)}",
+        f"evaluate: {method} on {bm.name} ({summary['episodes']} episodes = {len(tasks)} tasks x {len(seeds)} "
+        f"seeds, {wall:.1f} s): SR {pct(summary['success_rate'])}{iv('success_rate')} "
+        f"CR {pct(summary['collision_rate'])}{iv('collision_rate')} TR {pct(summary['timeout_rate'])}"
+        f"{iv('timeout_rate')} v {'n/a' if speed is None else f'{speed:.3f}'} m/s -> "
+        f"{run_dir / str(st.summary_file)}",
         flush=True,
     )
     return summary

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from dugmr.benchmark import stats
+from dugmr.benchmark.metrics import summarize
 from dugmr.benchmark.paper import PAPER_TABLE_I
 
 PAPER_SOURCE = "paper (Isaac Sim, 90 ep.)"
@@ -40,6 +42,129 @@ def collect(patterns: Sequence[str], benchmark: str | None = None) -> list[tuple
                 continue
             found[f.resolve()] = s
     return sorted(found.items(), key=lambda kv: (str(kv[1].get("method")), str(kv[0])))
+
+
+def episodes_of(summary_path: Path) -> list[dict[str, Any]]:
+    """The per-episode records beside a summary (``episodes.jsonl`` of its run directory)."""
+    f = summary_path.parent / "episodes.jsonl"
+    if not f.is_file():
+        raise FileNotFoundError(f"{f}: missing; the report needs each run's episodes (stage=evaluate writes them)")
+    return [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
+
+
+def aggregate(found: Sequence[tuple[Path, Mapping[str, Any]]]) -> list[tuple[Path, dict[str, Any]]]:
+    """One row per (method, benchmark): runs of the same method (evaluation seeds, training seeds) pooled.
+
+    A single run keeps its summary. Several runs are pooled episode by episode and summarised again (intervals
+    resample whole tasks, benchmark/stats.py); an episode key (task, evaluation seed, training seed) that two
+    runs share is an error, since counting it twice would narrow the intervals. The row's path is the first
+    run's summary; ``runs`` lists them all.
+    """
+    groups: dict[tuple[str, str], list[tuple[Path, Mapping[str, Any]]]] = {}
+    for p, s in found:
+        groups.setdefault((str(s.get("method")), str(s.get("benchmark"))), []).append((p, s))
+    out: list[tuple[Path, dict[str, Any]]] = []
+    for (method, bench), members in groups.items():
+        if len(members) == 1:
+            p, s = members[0]
+            out.append((p, {**s, "runs": [_rel(p)]}))
+            continue
+        records: list[dict[str, Any]] = []
+        seen: dict[tuple[Any, Any, Any], Path] = {}
+        for p, _ in members:
+            for r in episodes_of(p):
+                key = (r.get("task"), r.get("eval_seed"), r.get("train_seed"))
+                if key in seen:
+                    raise ValueError(
+                        f"{method} on {bench}: episode (task, eval_seed, train_seed) = {key} is in both "
+                        f"{_rel(seen[key])} and {_rel(p)}; pool runs of different seeds only"
+                    )
+                seen[key] = p
+                records.append(r)
+        pooled = {
+            "method": method,
+            "benchmark": bench,
+            "controller": members[0][1].get("controller"),
+            "observation": members[0][1].get("observation"),
+            **summarize(records),
+            "train_seeds": sorted({r.get("train_seed") for r in records}, key=str),
+            "machine": members[0][1].get("machine"),
+            "machines": sorted({str((s.get("machine") or {}).get("cpu_model")) for _, s in members}),
+            "runs": [_rel(p) for p, _ in members],
+        }
+        out.append((members[0][0], pooled))
+    return sorted(out, key=lambda kv: (str(kv[1].get("method")), str(kv[0])))
+
+
+def comparisons(
+    rows: Sequence[tuple[Path, Mapping[str, Any]]], pairs: Sequence[Sequence[str]]
+) -> list[dict[str, Any]]:
+    """Paired tests (benchmark/stats.py) for each ``[method a, method b]`` both present, SR and CR."""
+    present = {str(s.get("method")): (p, s) for p, s in rows}
+
+    def records(method: str) -> list[dict[str, Any]]:
+        p, s = present[method]
+        recs: list[dict[str, Any]] = []
+        for run in s.get("runs") or [str(p)]:
+            recs += episodes_of(Path(run) if Path(run).name == "summary.json" else Path(run) / "summary.json")
+        return recs
+
+    out = []
+    for a, b in pairs:
+        if a not in present or b not in present:
+            continue
+        ra, rb = records(a), records(b)
+        for outcome in ("success", "collision"):
+            out.append({"a": a, "b": b, **stats.paired_comparison(ra, rb, outcome)})
+    return out
+
+
+def render_comparisons(results: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The paired-test table in Markdown."""
+    if not results:
+        return []
+    lines = [
+        "",
+        "## Paired comparisons (same tasks and evaluation seeds)",
+        "",
+        "Difference b - a of the outcome rate over the (task, seed) pairs both ran, its 95 % task-cluster",
+        "bootstrap interval, the discordant pairs (only a / only b had the outcome), the exact McNemar p over",
+        "pairs and the sign-flip permutation p over tasks (each task's difference averaged over its seeds; the",
+        "test that respects the correlation of one task's seeds).",
+        "",
+        _row(["a", "b", "outcome", "pairs", "a", "b", "b - a [95 %]", "only a / only b", "McNemar p", "sign-flip p"]),
+        _row(["---"] * 3 + ["---:"] * 7),
+    ]
+    for c in results:
+        iv = c.get("difference_ci95")
+        diff = f"{100 * c['difference']:+.1f} pts" + (f" [{100 * iv[0]:+.1f}, {100 * iv[1]:+.1f}]" if iv else "")
+        disc = "–" if c.get("only_a") is None else f"{c['only_a']} / {c['only_b']}"
+        mc = "–" if c.get("mcnemar_p") is None else f"{c['mcnemar_p']:.3g}"
+        lines.append(
+            _row(
+                [
+                    str(c["a"]),
+                    str(c["b"]),
+                    str(c["outcome"]),
+                    str(c["pairs"]),
+                    pct(c["rate_a"]),
+                    pct(c["rate_b"]),
+                    diff,
+                    disc,
+                    mc,
+                    f"{c['sign_flip_p']:.3g}",
+                ]
+            )
+        )
+    return lines
+
+
+def machines_line(rows: Sequence[tuple[Path, Mapping[str, Any]]]) -> str:
+    """Which CPU model(s), commit(s) and seeds produced the rows."""
+    cpus = sorted({str(m) for _, s in rows for m in (s.get("machines") or [(s.get("machine") or {}).get("cpu_model")])})
+    commits = sorted({str((s.get("machine") or {}).get("commit")) for _, s in rows})
+    seeds = sorted({str(s.get("seeds") or s.get("eval_seeds")) for _, s in rows})
+    return f"Produced on CPU model(s): {', '.join(cpus)}; commit(s) {', '.join(commits)}; evaluation seeds {', '.join(seeds)}."
 
 
 def pct(x: float | None) -> str:
@@ -104,7 +229,12 @@ def _row(cells: Sequence[str]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
-def render(summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapping[str, str], title: str = "") -> str:
+def render(
+    summaries: Sequence[tuple[Path, Mapping[str, Any]]],
+    paper_rows: Mapping[str, str],
+    title: str = "",
+    paired: Sequence[Mapping[str, Any]] = (),
+) -> str:
     """The Markdown report: Table I with paper and our rows, then our per-density table, then sources."""
     to_paper = {str(k): str(v) for k, v in paper_rows.items()}
     best = best_values([s for _, s in summaries])
@@ -117,8 +247,11 @@ def render(summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapp
         "simulator on the benchmark named in the Source column (docs/benchmark.md). The benchmarks differ: compare",
         "orderings and trends, not absolute numbers. SR / CR / TR are over all episodes; v̄ is the mean executed",
         "linear velocity over successful episodes. Among our rows the best value per column is **bold**; our rates",
-        "show their 95 % Wilson score interval in brackets when available (docs/metrics.md).",
-        "Regenerate with `dugmr stage=report`.",
+        "show their 95 % interval in brackets (over several evaluation seeds a task-cluster bootstrap, for one",
+        "seed the Wilson score interval; docs/metrics.md). Last-bit differences between CPUs change closed-loop",
+        "episodes: compare methods with the paired tests below, not by a single run.",
+        machines_line(summaries) if summaries else "",
+        "Regenerate with `dugmr stage=report` (docs/benchmark.md gives the command that writes docs/).",
         "",
         _row(header),
         _row(["---"] * 3 + ["---:"] * 4),
@@ -162,12 +295,43 @@ def render(summaries: Sequence[tuple[Path, Mapping[str, Any]]], paper_rows: Mapp
                         ]
                     )
                 )
+        lines += _seed_table(summaries)
+        lines += render_comparisons(paired)
         lines += ["", "## Sources", ""]
         for p, s in summaries:
-            lines.append(f"- {s.get('method')} ({s.get('benchmark')}): `{_rel(p)}`")
+            runs = ", ".join(f"`{r}`" for r in (s.get("runs") or [_rel(p)]))
+            lines.append(f"- {s.get('method')} ({s.get('benchmark')}): {runs}")
     else:
         lines += ["", "No evaluation runs found yet: run `dugmr stage=evaluate controller=<name>` first."]
     return "\n".join(lines) + "\n"
+
+
+def _seed_table(summaries: Sequence[tuple[Path, Mapping[str, Any]]]) -> list[str]:
+    """Each row's rates per evaluation seed and their spread (max - min), where the summary has seeds."""
+    rows = [(p, s) for p, s in summaries if (s.get("seed_spread") or {}).get("success")]
+    if not rows:
+        return []
+    lines = [
+        "",
+        "## Spread across evaluation seeds",
+        "",
+        _row(["Method", "Seeds", "SR per seed", "CR per seed", "SR spread", "CR spread"]),
+        _row(["---"] * 4 + ["---:"] * 2),
+    ]
+    for _, s in rows:
+        sp = s["seed_spread"]
+
+        def per(k: str, sp: Mapping[str, Any] = sp) -> str:
+            return " / ".join(pct(x) for x in sp[k]["per_seed"].values())
+
+        def width(k: str, sp: Mapping[str, Any] = sp) -> str:
+            return f"{100 * (sp[k]['max'] - sp[k]['min']):.1f} pts"
+
+        seeds = ", ".join(sp["success"]["per_seed"])
+        lines.append(
+            _row([str(s.get("method")), seeds, per("success"), per("collision"), width("success"), width("collision")])
+        )
+    return lines
 
 
 _TEX_ESCAPES = {
@@ -362,13 +526,17 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     runs = st.runs
     patterns = [str(runs)] if isinstance(runs, str) else [str(r) for r in runs]
     bench = st.get("benchmark")
-    summaries = collect(patterns, None if bench is None else str(bench))
+    summaries = aggregate(collect(patterns, None if bench is None else str(bench)))
+    if not summaries and not bool(st.get("allow_empty", False)):
+        raise ValueError(f"stage.runs={patterns}: no summary.json of benchmark {bench!r} matched; nothing to report")
     paper_rows = OmegaConf.to_container(st.paper_rows, resolve=True) if st.get("paper_rows") is not None else {}
-    text = render(summaries, paper_rows)  # type: ignore[arg-type]
+    pairs = [list(map(str, x)) for x in (st.get("comparisons") or [])]
+    paired = comparisons(summaries, pairs)
+    text = render(summaries, paper_rows, paired=paired)  # type: ignore[arg-type]
     out = Path(str(st.output))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
-    result: dict[str, Any] = {"output": str(out), "runs": [str(p) for p, _ in summaries]}
+    result: dict[str, Any] = {"output": str(out), "runs": [str(p) for p, _ in summaries], "comparisons": paired}
     if st.get("output_tex"):
         tex = Path(str(st.output_tex))
         tex.parent.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 TORCH := torch==2.13.0
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo demo-sim test test-slow lint typecheck bench clean
+.PHONY: setup demo demo-sim test test-busy test-slow lint typecheck bench clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -26,8 +26,23 @@ demo: $(STAMP)
 demo-sim: $(STAMP)
 	WANDB_MODE=offline $(BIN)/dugmr stage=demo
 
+# pytest's exit code is the recipe's: a failure (1), an interruption (2) or nothing collected (5, also set by
+# tests/conftest.py when a filter deselects everything) fails make. PYTEST_ARGS: e.g. a test file or -x.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+# The default suite on a loaded machine: BUSY processes spin (one per core of a 2-core machine) while it runs,
+# so that nothing in it may depend on an idle CPU. The spinners are stopped however pytest ends (pass, failure,
+# Ctrl-C: the traps), and pytest's exit code is returned (5, nothing collected, fails like any other).
+BUSY ?= 2
+test-busy: $(STAMP)
+	@pids=""; \
+	trap 'kill $$pids 2>/dev/null; wait $$pids 2>/dev/null' EXIT; \
+	trap 'exit 130' INT; trap 'exit 143' TERM; trap 'exit 129' HUP; \
+	for i in $$(seq $(BUSY)); do $(BIN)/python -c 'while True: pass' & pids="$$pids $$!"; done; \
+	echo "test-busy: $(BUSY) spinning processes ($$pids)"; \
+	$(BIN)/python -m pytest $(PYTEST_ARGS); rc=$$?; \
+	exit $$rc
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow

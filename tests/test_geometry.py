@@ -216,6 +216,9 @@ def test_random_scenes_match_python_loop(backend, seed):
     for b in range(origin.shape[0]):
         ref = np.array(ref_raycast(origin[b], heading[b], R, segs[b], seg_mask[b], circs[b], circ_mask[b], max_range))
         assert np.isfinite(ref).sum() > 50  # the scene is not trivially empty
+        # float64 throughout: the paths differ by a few ulps (~1e-15 m at these ranges), so whether a beam hits
+        # within max_range can differ only for a beam grazing a circle or a segment's end, or ending within
+        # ~1e-15 m of max_range: a chance of order 1e-15 per beam on these random scenes. The ranges: 1e-9.
         np.testing.assert_array_equal(np.isfinite(got[b]), np.isfinite(ref))
         np.testing.assert_allclose(got[b], ref, rtol=1e-9, atol=1e-9)
 

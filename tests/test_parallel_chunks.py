@@ -1,5 +1,9 @@
 """Kernels that split the batch over numba threads (dugmr._numba.run_chunked) give the serial result bit for
-bit: pedestrians, LiDAR, scan maps and the DUGM / DDGM+FI rasterisation (the tracker: test_tracker_transform)."""
+bit: pedestrians, LiDAR, scan maps and the DUGM / DDGM+FI rasterisation (the tracker: test_tracker_transform).
+
+Bit for bit is the right bar on any CPU: the threaded and the serial pass run the same compiled kernel,
+``kernel(first, stride, ...)``, on independent environments, and numba compiles without fast-math (no
+reassociation, no FMA contraction), so the split cannot change an operation."""
 
 from __future__ import annotations
 

@@ -196,6 +196,17 @@ def test_step_pedestrians_torch_equals_numba(seed):
         step_pedestrians(s, robot, 0.089, PC, DT, backend)
         out[backend] = s
     m = base["ped_mask"]  # padding slots may keep stale bookkeeping; only their pos/vel matter
+    # Two float32 implementations: a few ulps apart (eps32 = 1.2e-7 relative, ~1e-6 m at the <= 8.5 m distances
+    # here), not bit for bit. ped_wp / ped_dir are compared exactly, and pos / vel to 1e-4, only because this data
+    # keeps the step's decisions (waypoint reached, pause over, heading from the velocity) at least `margin`, ~100 x
+    # those ulps, from their thresholds: no rounding difference can flip them.
+    margin = 1e-4
+    target = base["ped_route"].gather(2, base["ped_wp"][..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+    dist = torch.linalg.vector_norm(target - base["ped_pos"], dim=-1)
+    assert ((dist - PC.waypoint_tolerance).abs() > margin)[m].all()
+    timer = base["ped_timer"]
+    assert (((timer - DT).abs() > margin) | (timer == 0))[m].all() and (base["ped_wait"] > margin)[m].all()
+    assert ((torch.linalg.vector_norm(base["ped_vel"], dim=-1) - 1e-3).abs() > margin)[m].all()
     for key in ("ped_wp", "ped_dir"):
         assert torch.equal(out["torch"][key][m], out["numba"][key][m]), key
     torch.testing.assert_close(out["numba"]["ped_timer"][m], out["torch"]["ped_timer"][m], rtol=1e-5, atol=1e-5)

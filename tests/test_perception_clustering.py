@@ -142,21 +142,73 @@ def _edge_case_scans() -> torch.Tensor:
     return torch.stack(rows).to(torch.float32)
 
 
+# The numba kernel and the torch reference do the same float64 operations, but not to the bit on every CPU:
+# torch's elementwise sqrt (2.13, CPU) is not always correctly rounded (it returned 0.24137575468587755 for
+# sqrt(0.058262254950176944), whose correctly rounded value, numba's, ends in ...57), and cos/sin and other
+# library routines may differ by an ulp between builds and instruction sets. So continuous outputs agree to a few
+# ulps of the coordinates, and discrete ones agree where no decision sits within rounding of its threshold.
+EPS64 = torch.finfo(torch.float64).eps  # 2.2e-16
+COORD_M = 10.0  # m, bounds every coordinate here: range_max (8 m) plus a pedestrian radius
+# Centres: a few one-ulp differences (in the sqrt of |p_i - c| and the like) go through the centroid and the
+# Gauss-Newton fit, whose sensitivity to relative input perturbations is ~1.7 x the 8 m scale in these scans
+# (measured: perturbing every range by a relative 1e-13..1e-8 moves the centres by <= 1.7 x that x 8 m). Eight
+# ulps of the largest coordinate bound that with margin: 8 * 2.2e-16 * 10 m = 1.8e-14 m (the difference seen on
+# an AMD EPYC was 8.7e-18 m).
+CENTRE_TOL = {"rtol": 8 * EPS64, "atol": 8 * EPS64 * COORD_M}
+# The decisions (beam links, filters, nearest-first order, the fit's divergence test, static-map cells) are
+# compared exactly only because these scans keep them far from their thresholds: a relative perturbation of
+# 1e-9 (millions of ulps, far beyond any rounding difference between the backends) changes none of them.
+PERTURBATION = 1e-9
+
+
+def _ring_case_inputs() -> tuple[torch.Tensor, torch.Tensor]:
+    scans = _edge_case_scans()
+    odom = torch.zeros(scans.shape[0], 5)
+    odom[:, 2] = torch.linspace(-3.0, 3.0, scans.shape[0])  # the static map stamps in rotated frames
+    return scans, odom
+
+
+def _torch_decisions(scans: torch.Tensor, odom: torch.Tensor) -> list[tuple[torch.Tensor, ...]]:
+    """The torch reference's discrete outputs over three steps of the same scans: kept slots, static map."""
+    ref = TrackerCore({"backend": "torch"})
+    out = []
+    for _ in range(3):
+        ref.step(scans, odom)
+        c = ref.last_clusters
+        out.append((c["valid"].clone(), c["static_frac"].clone(), ref.state.smap.clone()))
+    return out
+
+
+def test_ring_edge_cases_keep_every_decision_clear_of_rounding():
+    """The precondition of the exact comparisons below: the torch reference decides the same when every range
+    and pose is perturbed by a relative PERTURBATION (random signs, float64)."""
+    scans, odom = _ring_case_inputs()
+    base = _torch_decisions(scans, odom)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(2):
+        u = torch.rand(scans.shape, generator=gen, dtype=torch.float64) * 2 - 1
+        w = torch.rand(odom.shape, generator=gen, dtype=torch.float64) * 2 - 1
+        moved = _torch_decisions(scans.double() * (1 + PERTURBATION * u), odom.double() + PERTURBATION * w)
+        for step, (a, b) in enumerate(zip(base, moved, strict=True)):
+            for k, x, y in zip(("valid", "static_frac", "smap"), a, b, strict=True):
+                assert torch.equal(x, y), (step, k)
+
+
 @pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
 def test_numba_clusters_equal_torch_on_ring_edge_cases():
     """The kernel walks the scan as a ring (starts, the cluster across beam 0, a ring with no break): the
-    same clusters and static map as the torch reference, bit for bit."""
-    scans = _edge_case_scans()
-    b = scans.shape[0]
-    odom = torch.zeros(b, 5)
-    odom[:, 2] = torch.linspace(-3.0, 3.0, b)  # the static map stamps in rotated frames
+    same clusters and static map as the torch reference (the decisions exactly, the centres to CENTRE_TOL)."""
+    scans, odom = _ring_case_inputs()
     fast, ref = TrackerCore({"backend": "numba"}), TrackerCore({"backend": "torch"})
     for step in range(3):  # the same scans again: the static map's runs grow
         fast.step(scans, odom)
         ref.step(scans, odom)
         ca, cb = fast.last_clusters, ref.last_clusters
+        # discrete: exact (test_ring_edge_cases_keep_every_decision_clear_of_rounding)
         assert torch.equal(ca["valid"], cb["valid"]), step
         assert bool(ca["valid"].any())
-        assert torch.equal(ca["centre"], cb["centre"]), step  # float64 both: the same operations
-        assert torch.equal(ca["static_frac"], cb["static_frac"]), step
         assert torch.equal(fast.state.smap, ref.state.smap), step
+        torch.testing.assert_close(ca["centre"], cb["centre"], **CENTRE_TOL, msg=f"step {step}")
+        # a ratio of two counts (flagged / all returns) that agree exactly: one division each, correctly
+        # rounded in both, so at most an ulp apart if one backend divided differently (e.g. by a reciprocal)
+        torch.testing.assert_close(ca["static_frac"], cb["static_frac"], rtol=2 * EPS64, atol=0, msg=f"step {step}")

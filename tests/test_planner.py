@@ -84,6 +84,9 @@ def test_lookahead_tables_match(seed, hops):
     dist, look = kernels.plan(cost, goal, hops)
     ref = compose(next_hop(dist, cost), hops)
     assert look.dtype == torch.int64 and look.shape == (3, 12 * 15)
+    # Exact, across implementations and CPUs: both pick each cell's neighbour from the same float64 dist with
+    # ``dist[n] + (step * 0.5) * (cost[c] + cost[n])`` (IEEE + and *, in the same order, sqrt(2) a correctly
+    # rounded constant on both sides) and the same neighbour order, so they compare identical numbers.
     assert torch.equal(look, ref)
 
 

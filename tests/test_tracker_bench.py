@@ -21,6 +21,8 @@ def test_seeded_actions_give_the_bare_and_the_tracked_env_the_same_episodes():
     tb, tt = bare.reset(), tracked.reset()
     *_, tb = _time_block(bare, tb, 40, _Actions(bare, 1))
     *_, tt = _time_block(tracked, tt, 40, _Actions(tracked, 1))
+    # Bit for bit: the tracked env's overlapped step casts through scan_publish, the bare env through raycast then
+    # scan_noise, but both run the same compiled per-environment functions (_raycast_env, _noise_row).
     assert torch.equal(tb["odom"], tt["odom"]) and torch.equal(tb["scan"], tt["scan"])
     assert "tracks" in tt.keys() and "tracks" not in tb.keys()
 

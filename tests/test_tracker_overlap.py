@@ -1,11 +1,21 @@
 """The overlapped tracker (dugmr.perception.overlap): the helper thread tracks scan rows while the simulator
 casts the next ones; the results must be the serial tracker's, bit for bit, and a failed step must neither
-hang nor corrupt the next one."""
+hang nor corrupt the next one.
+
+Bit for bit is the right bar here, on any CPU: the helper and the serial tracker run the same compiled
+per-environment kernel (kernels._step_env) on independent environments, and numba compiles without
+fast-math (no reassociation, no FMA contraction), so which thread ran an environment cannot change a bit.
+
+Nothing here may depend on the machine's load (make test-busy): the back-off's contention signal
+(TrackerOverlap.is_late) is pinned or scripted, the helper's share of the work is made certain by waiting for
+it (_HelperTakesPart) rather than hoped for, and thread joins wait long enough for a loaded scheduler."""
 
 from __future__ import annotations
 
+import itertools
 import pickle
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -21,6 +31,14 @@ from dugmr.sim import kernels as sim_kernels
 
 # Short episodes, so that the rollouts below cross resets (partial and full).
 _WORLD = {"max_steps": 25}
+# A thread that was told to stop (or a helper that was posted a step) gets this long: far more than any
+# scheduler delay, so that a loaded machine slows these tests down but does not fail them.
+_PATIENCE_S = 60.0
+
+
+def _never_late(waited: float) -> bool:
+    """TrackerOverlap.is_late pinned: no join counts as late, so the back-off never engages by itself."""
+    return False
 
 
 def _usable() -> str | None:
@@ -30,39 +48,112 @@ def _usable() -> str | None:
 needs_overlap = pytest.mark.skipif(_usable() is not None, reason=f"overlap unavailable here: {_usable()}")
 
 
-def _rollout(tracker_cfg: dict, steps: int, num_envs: int = 8, seed: int = 3, serial_from: int = -1):
+class _HelperTakesPart:
+    """Wraps ``sim_kernels.scan_publish``: on every ``every``-th published step, wait (after the ray casting,
+    before the main thread claims what is left) until the helper thread has tracked an environment. Whether
+    the helper is scheduled in time otherwise depends on the machine's load; this makes its share certain
+    (``ov.helper_envs >= waits``) without changing what is computed."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, ov: overlap.TrackerOverlap, every: int = 2):
+        self.ov, self.every, self.calls, self.waits = ov, every, 0, 0
+        self._real = sim_kernels.scan_publish
+        monkeypatch.setattr(sim_kernels, "scan_publish", self)
+
+    def __call__(self, *args, **kwargs):
+        self._real(*args, **kwargs)
+        self.calls += 1
+        if self.calls % self.every == 0:
+            ctl, deadline = self.ov.ctl, time.monotonic() + _PATIENCE_S
+            while int(ctl[kernels._DONE]) < 1:
+                assert time.monotonic() < deadline, "the helper thread took no environment in 60 s"
+                time.sleep(1e-4)
+            self.waits += 1
+
+
+def _rollout(tracker_cfg: dict, steps: int, num_envs: int = 8, seed: int = 3, serial_from: int = -1,
+             is_late=_never_late, monkeypatch: pytest.MonkeyPatch | None = None, on_step=None):
     env = TransformedEnv(make_env(num_envs, seed=seed, config=_WORLD), Tracker(tracker_cfg))
     act = _Actions(env, seed)
     td = env.reset()
+    ov = env.transform._overlap
+    helper = None
+    if ov is not None:
+        ov.is_late = is_late
+        if monkeypatch is not None:
+            helper = _HelperTakesPart(monkeypatch, ov)
     outs = []
     for t in range(steps):
         if t == serial_from:  # as the contention back-off does: ten steps through the serial tracker
-            env.transform._overlap._backoff_left = 10
+            ov._backoff_left = 10
         td, nxt = env.step_and_maybe_reset(act(td))
         outs.append(td["next", "tracks"].clone())
+        if on_step is not None:
+            on_step(t, ov)
         td = nxt
+    return env, outs, helper
+
+
+@pytest.fixture(scope="module")
+def serial_rollout():
+    """The serial tracker's 100-step rollout, the reference of the overlapped ones."""
+    env, outs, _ = _rollout({"overlap": False}, steps=100)
+    assert env.transform.overlap_status.startswith("off")
     return env, outs
 
 
-@needs_overlap
-def test_overlapped_tracker_equals_the_serial_tracker_bit_for_bit():
-    env_on, on = _rollout({}, steps=80, serial_from=40)
-    env_off, off = _rollout({"overlap": False}, steps=80)
-    assert env_on.transform.overlap_status.startswith("on"), env_on.transform.overlap_status
-    assert env_off.transform.overlap_status.startswith("off")
+def _assert_equals_serial(env_on, on, serial_rollout):
+    env_off, off = serial_rollout
     assert sum(int(t["valid"].sum()) for t in on) > 0  # pedestrians were tracked at all
     for t, (a, b) in enumerate(zip(on, off, strict=True)):
         for k in a.keys():
-            assert torch.equal(a[k], b[k]), (t, k)
+            assert torch.equal(a[k], b[k]), (t, k)  # the same kernel on each environment: bit for bit
     s_on, s_off = env_on.transform.core.state, env_off.transform.core.state
     for k, v in s_on.tensors().items():
         assert torch.equal(v, getattr(s_off, k)), k
-    ov = env_on.transform._overlap
-    assert ov.steps == 70 and ov.serial_steps == 10 and ov.helper_envs > 0  # the helper did take environments
     # last_clusters reads the overlap's buffers: the same clusters as the serial tracker's last step
     ca, cb = env_on.transform.core.last_clusters, env_off.transform.core.last_clusters
     for k in ca:
         assert torch.equal(ca[k], cb[k]), k
+
+
+@needs_overlap
+def test_overlapped_tracker_equals_the_serial_tracker_bit_for_bit(serial_rollout, monkeypatch):
+    # The back-off is pinned off (_never_late): only the ten serial steps forced at step 40 leave the overlap,
+    # however busy the machine; the helper is waited for on every second step, so it certainly takes part.
+    env_on, on, helper = _rollout({}, steps=100, serial_from=40, monkeypatch=monkeypatch)
+    assert env_on.transform.overlap_status.startswith("on"), env_on.transform.overlap_status
+    _assert_equals_serial(env_on, on, serial_rollout)
+    ov = env_on.transform._overlap
+    assert ov.steps == 90 and ov.serial_steps == 10 and ov.backoffs == 0
+    assert helper.waits == 45 and ov.helper_envs >= helper.waits  # the helper did take environments
+
+
+@needs_overlap
+def test_backoff_engages_after_four_late_joins_and_the_results_stay_serial(serial_rollout, monkeypatch):
+    """The back-off driven by a scripted contention signal (one is_late call per join): joins 10..13 are late,
+    so the overlap backs off after step 13 for _BACKOFF_MIN steps, then overlaps again; a clean spell resets
+    the back-off length. The measured waits are ignored, so the schedule is exact on any machine, busy or not."""
+    joins = itertools.count()
+    late_joins = range(10, 14)
+    seen = []
+
+    def is_late(waited: float) -> bool:
+        return next(joins) in late_joins
+
+    def on_step(t, ov):
+        seen.append((ov.steps, ov.serial_steps, ov.backoffs))
+
+    env_on, on, helper = _rollout({}, steps=100, is_late=is_late, monkeypatch=monkeypatch, on_step=on_step)
+    ov = env_on.transform._overlap
+    n = overlap._BACKOFF_MIN
+    assert seen[12] == (13, 0, 0)  # three late joins in a row (10, 11, 12) are not enough
+    assert seen[13] == (14, 0, 1)  # the fourth engages the back-off
+    assert seen[14 + n - 1] == (14, n, 1)  # steps 14 .. 14 + n - 1 went through the serial tracker
+    assert seen[14 + n] == (15, n, 1)  # and then the overlap again
+    assert (ov.steps, ov.serial_steps, ov.backoffs) == (100 - n, n, 1)
+    assert ov._backoff == overlap._BACKOFF_MIN and ov._backoff_left == 0  # the clean spell reset its length
+    assert ov.helper_envs >= helper.waits > 0
+    _assert_equals_serial(env_on, on, serial_rollout)
 
 
 @needs_overlap
@@ -81,6 +172,7 @@ def test_scan_publish_equals_raycast_then_noise():
     progress = np.zeros(16, dtype=np.int64)
     sim_kernels.scan_publish(pose[:, :2], pose[:, 2], s["segments"], s["seg_mask"], circles, mask, lid.range_max,
                              noise, uniform, s["noise_std"], s["dropout"], lid.range_min, out, progress, 8)
+    # Bit for bit: one kernel, but the same compiled per-environment functions (_raycast_env, _noise_row).
     assert torch.equal(torch.from_numpy(out), ref)
     assert progress[8] == 5 and not progress[:8].any() and not progress[9:].any()
 
@@ -90,6 +182,7 @@ def test_a_step_that_fails_while_casting_cancels_and_the_next_step_works(monkeyp
     env = TransformedEnv(make_env(6, seed=0), Tracker())
     td = env.reset()
     assert env.transform._overlap is not None
+    env.transform._overlap.is_late = _never_late  # the steps below overlap, whatever the load
     act = _Actions(env, 0)
     td, td_next = env.step_and_maybe_reset(act(td))
 
@@ -138,7 +231,8 @@ def test_helper_thread_stops_on_close_and_copies_carry_no_thread():
     ov = overlap.TrackerOverlap(core, 4)
     assert ov._thread.is_alive()
     assert pickle.loads(pickle.dumps(ov)) is None  # a copy sent to a worker process has no helper
-    ov.close()
+    ov.close()  # posts the stop (and joins for up to 5 s)
+    ov._thread.join(_PATIENCE_S)  # a loaded machine may take longer to schedule the helper's exit
     assert not ov._thread.is_alive()
     ov.close()  # idempotent
 
@@ -151,6 +245,7 @@ def test_a_new_tracker_state_restarts_the_helper_on_it():
         old = ov._thread
         core.state = core._empty(4)  # e.g. a user restoring a state: the bound arrays are stale
         assert ov.begin()
+        old.join(_PATIENCE_S)  # begin() stopped it (joining for up to 5 s); a loaded machine may need longer
         assert ov._thread is not old and ov._thread.is_alive() and not old.is_alive()
         ov.end(None)  # a step that never cast: its rows are cancelled, nothing hangs
         assert int(ov.ctl[kernels._DONE]) == 4
@@ -185,6 +280,7 @@ def test_atomic_add_loses_no_increment_across_threads():
 def test_contention_backs_off_to_the_serial_tracker_and_comes_back():
     ov = overlap.TrackerOverlap(TrackerCore(), 4)
     try:
+        assert ov.is_late is overlap.late_by_the_clock  # the production rule, fed explicit waits here
         for _ in range(3):
             ov._contention(1e-6)  # prompt joins: nothing happens
         assert ov._backoff_left == 0 and ov.backoffs == 0

@@ -94,6 +94,7 @@ def test_partial_reset_clears_only_that_environment():
 
 
 def test_batched_equals_per_environment(inputs):
+    # Bit for bit: one backend (numba, the CPU default), the same compiled kernel, independent environments.
     batched = TrackerCore()
     singles = [TrackerCore() for _ in range(3)]
     for scan, odom in inputs:
@@ -104,33 +105,57 @@ def test_batched_equals_per_environment(inputs):
                 assert torch.equal(out[k][i : i + 1], one[k]), k
 
 
+# The numba kernel against the torch reference: the same float64 operations, equal to a few ulps rather than to
+# the bit on every CPU (torch's elementwise sqrt is not always correctly rounded, library cos/sin may differ by
+# an ulp; see tests/test_perception_clustering.py). Measured here: float64 states within 1.3e-15 (|x| <= 3.1 m,
+# a few ulps) after 60 steps.
+# - float64 state: rtol = atol = 1e-9, a deliberate allowance for rounding differences that grow along a long
+#   rollout (Kalman updates, resets), ~1e6 x the differences seen and ~1e6 x below the tracker's resolution (mm).
+# - float32 outputs: float32 roundings of those states, so 1 float32 ulp (1.2e-7 relative) apart at most;
+#   rtol=1e-5 / atol=1e-6 (m, m/s, s) leaves room for float32 arithmetic after the cast.
+# - integer and boolean outputs and states (ids, hits, flags, the static map, kept clusters): exactly, as the
+#   rollout keeps every decision clear of rounding: the torch reference on inputs perturbed by a relative
+#   PERTURBATION (~4.5e6 ulps, far beyond any rounding difference between the backends) decides the same.
+PERTURBATION = 1e-9
+
+
 @pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
 def test_numba_kernel_equals_torch_reference(inputs):
     fast, ref = TrackerCore({"backend": "numba"}), TrackerCore({"backend": "torch"})
+    moved = TrackerCore({"backend": "torch"})  # the reference on perturbed inputs (the exactness precondition)
     assert fast.use_numba and not ref.use_numba
     gen = torch.Generator().manual_seed(0)
+    pgen = torch.Generator().manual_seed(1)
     for t, (scan, odom) in enumerate(inputs):
         active = None if t % 7 else torch.rand(3, generator=gen) < 0.5  # partial steps, as in a reset
         if t % 20 == 19:
             mask = torch.tensor([True, False, False])
             fast.reset(mask)
             ref.reset(mask)
+            moved.reset(mask)
         a, b = fast.step(scan, odom, active), ref.step(scan, odom, active)
+        du = torch.rand(scan.shape, generator=pgen, dtype=torch.float64) * 2 - 1
+        dw = torch.rand(odom.shape, generator=pgen, dtype=torch.float64) * 2 - 1
+        c = moved.step(scan.double() * (1 + PERTURBATION * du), odom.double() + PERTURBATION * dw, active)
         for k in OUTPUT_KEYS:
             if a[k].dtype.is_floating_point:
                 torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
             else:
+                assert torch.equal(b[k], c[k]), ("a decision within rounding of its threshold", t, k)
                 assert torch.equal(a[k], b[k]), (t, k)
         for k, v in fast.state.tensors().items():
             w = getattr(ref.state, k)
             if v.dtype.is_floating_point:
                 torch.testing.assert_close(v, w, rtol=1e-9, atol=1e-9, msg=k)
             else:
+                assert torch.equal(w, getattr(moved.state, k)), ("a decision within rounding of its threshold", t, k)
                 assert torch.equal(v, w), (t, k)
         # Clusters are diagnostics of the environments stepped; the kernel skips the inactive ones.
         rows = slice(None) if active is None else active
         ca, cb = fast.last_clusters, ref.last_clusters
+        assert torch.equal(cb["valid"][rows], moved.last_clusters["valid"][rows])
         assert torch.equal(ca["valid"][rows], cb["valid"][rows])
+        # centres (m, float64): assert_close's float64 default (rtol = atol = 1e-7), ~1e8 x a few ulps of 10 m
         torch.testing.assert_close(ca["centre"][rows], cb["centre"][rows])
 
 
@@ -160,7 +185,9 @@ def test_wrong_scan_length_in_a_tensordict():
 @pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
 def test_parallel_chunks_equal_one_serial_pass(monkeypatch):
     """With several numba threads the batch is split into interleaved slices (dugmr._numba.run_chunked):
-    the same tracks as one serial pass, bit for bit, on a rollout with partial steps."""
+    the same tracks as one serial pass, bit for bit, on a rollout with partial steps. (Bit for bit holds on
+    any CPU: both passes run the same compiled kernel, ``kernel(first, stride, ...)``, on independent
+    environments, and numba compiles without fast-math, so the split cannot change an operation.)"""
     import numba
 
     import dugmr._numba

@@ -14,7 +14,8 @@ takes the GIL. Between steps it naps on futex timeouts until shortly before the 
 shortest recent step period) and then spins, so the main thread opens a step with a few atomic stores and
 no wake-up. If the helper is not scheduled (another process holds the second core) the main thread tracks
 the environments it has not reached; if it keeps holding the joins up, the overlap backs off to the serial
-tracker for a while (:meth:`TrackerOverlap._contention`).
+tracker for a while (:meth:`TrackerOverlap._contention`; what counts as a late join is the injectable
+:attr:`TrackerOverlap.is_late`, so that tests neither depend on nor are disturbed by the machine's load).
 
 :class:`~dugmr.perception.transform.Tracker` attaches one to a :class:`~dugmr.sim.env.NavEnv` that reads
 its scan directly (``TrackerConfig.overlap``); nothing else needs to know about it.
@@ -26,6 +27,7 @@ import os
 import threading
 import time
 import weakref
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -41,6 +43,12 @@ if TYPE_CHECKING:
 
 # Contention back-off (TrackerOverlap._contention): a join that waits longer than this for the helper is late.
 _LATE_S, _BACKOFF_MIN, _BACKOFF_MAX = 300e-6, 64, 4096
+
+
+def late_by_the_clock(waited: float) -> bool:
+    """The default contention signal (:attr:`TrackerOverlap.is_late`): a join that waited more than ``_LATE_S``."""
+    return waited > _LATE_S
+
 
 if AVAILABLE:
     from dugmr.perception.kernels import _cancel, _drain, _helper_loop, _post, _stop, _wait_done
@@ -85,9 +93,13 @@ class TrackerOverlap:
     Args:
         core: the tracker (its state is created for ``batch`` environments if it is missing).
         batch: B.
+        is_late: the contention signal of the back-off (:meth:`_contention`; the attribute :attr:`is_late`):
+            called once per closed step with the seconds the join waited for the helper (``time.perf_counter``),
+            True marks the join late. The default, :func:`late_by_the_clock`, is the production rule; tests
+            pin it (``lambda waited: False``: never backs off, whatever the machine's load) or script it.
     """
 
-    def __init__(self, core: TrackerCore, batch: int):
+    def __init__(self, core: TrackerCore, batch: int, is_late: Callable[[float], bool] = late_by_the_clock):
         reason = usable(core, batch)
         if reason is not None:
             raise RuntimeError(f"tracker overlap unavailable: {reason}")
@@ -110,6 +122,7 @@ class TrackerOverlap:
         self.helper_envs = 0  # environments the helper thread tracked over those steps
         self.serial_steps = 0  # steps left to the serial tracker while backing off
         self.backoffs = 0
+        self.is_late = is_late
         self._late, self._backoff, self._backoff_left = 0.0, _BACKOFF_MIN, 0
 
     def _bind(self) -> None:
@@ -190,12 +203,12 @@ class TrackerOverlap:
 
         A helper that another process preempted in the middle of an environment holds the step up for a
         scheduler time slice (milliseconds): with a busy second core the overlap costs more than it saves
-        (``scripts/bench_env.py --contend``). After frequent waits of more than ``_LATE_S`` (a preempted helper;
-        on an idle machine they are rare and isolated) the next
+        (``scripts/bench_env.py --contend``). After frequent late joins (waits of more than ``_LATE_S`` by the
+        default :attr:`is_late`: a preempted helper; on an idle machine they are rare and isolated) the next
         ``_backoff`` steps run serially; the length doubles while the contention lasts (up to
         ``_BACKOFF_MAX``) and starts again from ``_BACKOFF_MIN`` after a clean spell.
         """
-        self._late = 0.9 * self._late + (1.0 if waited > _LATE_S else 0.0)
+        self._late = 0.9 * self._late + (1.0 if self.is_late(waited) else 0.0)
         if self._late > 3.0:  # four late joins in a row, or over 30 % of the last ~10 steps
             self._backoff_left = self._backoff
             self._backoff = min(2 * self._backoff, _BACKOFF_MAX)

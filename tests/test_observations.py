@@ -276,10 +276,14 @@ def test_lidar_history_order_and_reset():
         out = h.compute(TensorDict({"scan": f}, [2]))
     ranges = out[0, 0::2, 0].float() * 8.0
     assert torch.allclose(ranges, torch.tensor([2.0, 3.0, 4.0, 5.0]), atol=1e-2)  # oldest to newest
+    # a partial reset (env 0): env 0 refilled with its first scan, env 1 untouched (no frame added)
     h.reset_state(torch.tensor([True, False]))
-    out = h.compute(TensorDict({"scan": torch.full((2, 360), 6.0)}, [2]))
+    out = h.compute_reset(TensorDict({"scan": torch.full((2, 360), 6.0)}, [2]), torch.tensor([True, False]))
     assert torch.allclose(out[0, 0::2, 0].float() * 8, torch.full((4,), 6.0), atol=1e-2)  # reset env refilled
-    assert torch.allclose(out[1, 0::2, 0].float() * 8, torch.tensor([3.0, 4.0, 5.0, 6.0]), atol=1e-2)
+    assert torch.allclose(out[1, 0::2, 0].float() * 8, torch.tensor([2.0, 3.0, 4.0, 5.0]), atol=1e-2)
+    out = h.compute(TensorDict({"scan": torch.full((2, 360), 7.0)}, [2]))
+    assert torch.allclose(out[0, 0::2, 0].float() * 8, torch.tensor([6.0, 6.0, 6.0, 7.0]), atol=1e-2)
+    assert torch.allclose(out[1, 0::2, 0].float() * 8, torch.tensor([3.0, 4.0, 5.0, 7.0]), atol=1e-2)
     inv = h.compute(TensorDict({"scan": torch.full((2, 360), float("inf"))}, [2]))
     assert (inv[:, -1] == 0).all() and (inv[:, -2] == 1).all()  # invalid: range channel 1.0, validity 0
 
@@ -291,6 +295,9 @@ def test_scan_maps_kernel_equals_torch_reference(seed):
     scan = torch.rand(8, 360, generator=g) * 9
     scan[scan > 7.5] = float("inf")
     scan[:, ::7] = torch.rand(8, 52, generator=g) * 0.3  # endpoints under and next to the robot
+    # Exact, across implementations and CPUs: the cells come from the same float64 tables (beam cos / sin, cell
+    # ranges) through IEEE *, /, - and floor only (no sqrt or library function on either side), so both
+    # paths compare identical numbers with the cell boundaries and the freeing thresholds.
     for a, b in zip(sg.maps(scan, "numba"), sg.maps_torch(scan), strict=True):
         assert torch.equal(a, b)
 

@@ -58,6 +58,15 @@ class ObservationTransform(Transform):
     def reset_state(self, mask: torch.Tensor | None) -> None:
         """Clear per-environment state where ``mask`` [B] is True (all when None). Stateless by default."""
 
+    def compute_reset(self, td: TensorDictBase, mask: torch.Tensor | None) -> torch.Tensor:
+        """The observation at a reset of the environments ``mask`` [B] (all when None).
+
+        A stateful transform overrides this so that only the reset rows' state changes: the other rows of a
+        partial reset keep their state exactly (TorchRL discards their rows of the reset output and the next
+        step continues them). Stateless transforms compute as at a step.
+        """
+        return self.compute(td)
+
     # --- helpers ------------------------------------------------------------------------------------
 
     def check_scan(self, scan: torch.Tensor) -> torch.Tensor:
@@ -78,8 +87,10 @@ class ObservationTransform(Transform):
     # --- Transform API ------------------------------------------------------------------------------
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._write(next_tensordict, self.compute(next_tensordict))
+
+    def _write(self, next_tensordict: TensorDictBase, arr: torch.Tensor) -> TensorDictBase:
         r = self.env_cfg.robot
-        arr = self.compute(next_tensordict)
         q = scalar_state(
             next_tensordict.get("local_goal"), next_tensordict.get("prev_command"), r.v_max, r.w_max, self.cfg.scalars
         )
@@ -92,7 +103,7 @@ class ObservationTransform(Transform):
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(-1)
         self.reset_state(mask)
-        return self._call(tensordict_reset)
+        return self._write(tensordict_reset, self.compute_reset(tensordict_reset, mask))
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         batch = observation_spec.shape

@@ -50,13 +50,15 @@ def main() -> None:
     print(f"{len(a)} (task, seed) pairs: {args.before.name} -> {args.after.name}")
     for (x, y), n in sorted(changes.items()):
         print(f"  {x:>9} -> {y:<9} {n}")
-    print(f"collision -> success {saved}, success -> collision {lost}: exact McNemar p = {mcnemar_exact(saved, lost):.3f}")
+    p_value = mcnemar_exact(saved, lost)
+    print(f"collision -> success {saved}, success -> collision {lost}: exact McNemar p = {p_value:.3f}")
     for outcome in ("success", "collision"):
         c = paired_comparison(ra, rb, outcome)
         iv = c["difference_ci95"]
         print(
             f"{outcome} rate {100 * c['rate_a']:.1f}% -> {100 * c['rate_b']:.1f}% "
-            f"({100 * c['difference']:+.1f} pts, 95 % [{100 * iv[0]:+.1f}, {100 * iv[1]:+.1f}] over {c['tasks']} tasks); "
+            f"({100 * c['difference']:+.1f} pts, 95 % [{100 * iv[0]:+.1f}, {100 * iv[1]:+.1f}] "
+            f"over {c['tasks']} tasks); "
             f"McNemar p = {c['mcnemar_p']}, sign-flip p over tasks = {c['sign_flip_p']:.3g}"
         )
 

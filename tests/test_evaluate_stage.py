@@ -120,7 +120,8 @@ def test_stage_defaults_compose_and_other_stages_unchanged(tmp_path):
 
 
 def test_stage_is_deterministic_for_a_seed(tmp_path):
-    over = ["benchmark.tasks_per_density=1", "benchmark.max_steps=12", "benchmark.densities=[high]", "benchmark.seeds=[4]"]
+    over = ["benchmark.tasks_per_density=1", "benchmark.max_steps=12", "benchmark.densities=[high]"]
+    over.append("benchmark.seeds=[4]")
     a, b = tmp_path / "a", tmp_path / "b"
     evaluate.run(compose_cfg(a, *over))
     evaluate.run(compose_cfg(b, *over))

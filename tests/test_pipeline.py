@@ -62,7 +62,8 @@ def test_pipeline_chain_runs_and_skips_what_is_done(tmp_path, capsys):
         assert (tmp_path / f).is_file(), f
     ev = out["evaluate"]
     assert set(ev) == {"procedural_policy", "procedural_dugm_r"}
-    assert ev["procedural_policy"]["episodes"] == 2 and ev["procedural_dugm_r"]["recovery_step_share"] is not None
+    assert ev["procedural_policy"]["episodes"] == 2 * 3 and ev["procedural_policy"]["seeds"] == [0, 1, 2]
+    assert ev["procedural_dugm_r"]["recovery_step_share"] is not None
     assert ev["procedural_policy"]["recovery_step_share"] is None  # the nominal policy has no switch
     assert json.loads((tmp_path / "pipeline.json").read_text())["evaluate"] == json.loads(json.dumps(ev))
     # the same command again: nothing is retrained, the summaries are read back

@@ -221,6 +221,7 @@ def test_switching_controller_on_the_evaluation_stage(run_dir, tmp_path):
         f"controller.run={run_dir}",
         "benchmark=procedural",
         "benchmark.episodes=3",
+        "benchmark.seeds=[0]",
         "benchmark.max_steps=40",
         "stage.progress=false",
     )

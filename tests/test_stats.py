@@ -67,7 +67,8 @@ def test_cluster_interval_ignores_copies_of_a_task_but_wilson_would_not():
 
 
 def test_cluster_interval_edge_cases():
-    assert stats.cluster_bootstrap_ci(_recs({0: ["success"] * 3, 1: ["success"]}), stats.outcome_indicator("success")) == [1.0, 1.0]
+    all_success = _recs({0: ["success"] * 3, 1: ["success"]})
+    assert stats.cluster_bootstrap_ci(all_success, stats.outcome_indicator("success")) == [1.0, 1.0]
     assert stats.cluster_bootstrap_ci(_recs({0: ["timeout"]}), stats.success_speed) is None
 
 

@@ -161,10 +161,15 @@ def render_comparisons(results: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def machines_line(rows: Sequence[tuple[Path, Mapping[str, Any]]]) -> str:
     """Which CPU model(s), commit(s) and seeds produced the rows."""
-    cpus = sorted({str(m) for _, s in rows for m in (s.get("machines") or [(s.get("machine") or {}).get("cpu_model")])})
+    cpus = sorted(
+        {str(m) for _, s in rows for m in (s.get("machines") or [(s.get("machine") or {}).get("cpu_model")])}
+    )
     commits = sorted({str((s.get("machine") or {}).get("commit")) for _, s in rows})
     seeds = sorted({str(s.get("seeds") or s.get("eval_seeds")) for _, s in rows})
-    return f"Produced on CPU model(s): {', '.join(cpus)}; commit(s) {', '.join(commits)}; evaluation seeds {', '.join(seeds)}."
+    return (
+        f"Produced on CPU model(s): {', '.join(cpus)}; commit(s) {', '.join(commits)}; "
+        f"evaluation seeds {', '.join(seeds)}."
+    )
 
 
 def pct(x: float | None) -> str:

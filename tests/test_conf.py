@@ -10,8 +10,9 @@ import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from dugmr.config import ConfigError, from_dict
 from dugmr.envs import make_env
-from dugmr.sim.config import ConfigError, EnvConfig, from_dict
+from dugmr.sim.config import EnvConfig
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 

@@ -7,17 +7,9 @@ import math
 
 import pytest
 
-from dugmr.sim.config import (
-    ConfigError,
-    EnvConfig,
-    LidarConfig,
-    PedestrianConfig,
-    PlannerConfig,
-    ProceduralWorldConfig,
-    RewardConfig,
-    RobotConfig,
-    from_dict,
-)
+from dugmr.config import ConfigError, from_dict
+from dugmr.rewards import RewardConfig
+from dugmr.sim.config import EnvConfig, LidarConfig, PedestrianConfig, PlannerConfig, ProceduralWorldConfig, RobotConfig
 
 
 def test_defaults_validate():

@@ -12,13 +12,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from tensordict import TensorDict
 
+from dugmr.config import ConfigError
 from dugmr.control import CONTROLLERS, Controller, make_controller
 from dugmr.control.base import StopController
 from dugmr.control.common import accel_window, distance_grid, inflation_cost, sample_grid, scan_points
 from dugmr.control.dwa import DWAConfig, DWAController
 from dugmr.control.mppi import MPPIConfig, MPPIController
 from dugmr.control.orca import ORCAConfig, ORCAController
-from dugmr.sim.config import ConfigError, RobotConfig
+from dugmr.sim.config import RobotConfig
 from dugmr.sim.robot import action_to_command
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,8 +8,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from dugmr.config import ConfigError
 from dugmr.control.dwa import DWAConfig, DWAController
-from dugmr.sim.config import ConfigError, RobotConfig
+from dugmr.sim.config import RobotConfig
 
 R = 360
 

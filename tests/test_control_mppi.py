@@ -8,8 +8,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from dugmr.config import ConfigError
 from dugmr.control.mppi import MPPIConfig, MPPIController, _integrate
-from dugmr.sim.config import ConfigError, RobotConfig
+from dugmr.sim.config import RobotConfig
 from dugmr.sim.robot import action_to_command, integrate, rate_limit
 
 R = 360

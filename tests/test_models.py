@@ -13,6 +13,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from dugmr.config import ConfigError
 from dugmr.models import (
     GridScalarConfig,
     GridScalarNetwork,
@@ -23,7 +24,6 @@ from dugmr.models import (
     model_config,
     observation_layout,
 )
-from dugmr.sim.config import ConfigError
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 LAYOUTS = {"grid2": ("grid", (2, 64, 64)), "grid4": ("grid", (4, 64, 64)), "history": ("history", (8, 360))}

@@ -10,8 +10,8 @@ import yaml
 from torchrl.envs import TransformedEnv
 
 from dugmr import make_env
+from dugmr.config import ConfigError
 from dugmr.perception import Tracker, TrackerConfig, tracker_config
-from dugmr.sim.config import ConfigError
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "perception"
 

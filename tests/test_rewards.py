@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dugmr import rewards
-from dugmr.sim.config import RewardConfig
+from dugmr.rewards import RewardConfig
 
 CFG = RewardConfig()
 DT = 0.1

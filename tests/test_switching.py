@@ -14,8 +14,9 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
+from dugmr.config import ConfigError
 from dugmr.control.switching import SwitchingController, check_thresholds, switch_rule
-from dugmr.sim.config import ConfigError, RobotConfig
+from dugmr.sim.config import RobotConfig
 from dugmr.stages.common import atomic_save, load_checkpoint
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -24,9 +24,10 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.transforms import Transform
 
 from dugmr import make_env
+from dugmr.config import ConfigError
 from dugmr.perception import Tracker, TrackerCore, kernels, overlap
 from dugmr.perception.bench import _Actions
-from dugmr.perception.config import ConfigError, tracker_config
+from dugmr.perception.config import tracker_config
 from dugmr.sim import kernels as sim_kernels
 
 # Short episodes, so that the rollouts below cross resets (partial and full).

@@ -1,6 +1,6 @@
 # Simulator configuration: every field of dugmr.sim.config.EnvConfig, with its default.
 # Each value is validated on load (a wrong name or range fails with the field's name); the docstrings in
-# src/dugmr/sim/config.py and docs/simulator.md give the source of each constant (paper or our choice).
+# src/dugmr/sim/config.py (reward: src/dugmr/rewards.py) and docs/simulator.md give the source of each constant.
 # tests/test_conf.py keeps this file equal to the dataclass defaults.
 dt: 0.1
 goal_tolerance: 0.25

@@ -9,7 +9,8 @@ from typing import Any
 import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
-from dugmr.sim.config import EnvConfig, from_dict
+from dugmr.config import from_dict
+from dugmr.sim.config import EnvConfig
 from dugmr.sim.env import NavEnv
 
 

@@ -1,8 +1,9 @@
 """Reward terms of the paper, one named function per term (shapes [B]).
 
 The nominal reward is their sum (Eq. nominal-total-reward); the env writes each term under
-``("reward_terms", <name>)`` so stages log them as ``reward/<name>``. Constants come from
-:class:`dugmr.sim.config.RewardConfig`.
+``("reward_terms", <name>)`` so stages log them as ``reward/<name>``. The constants of both rewards live
+here: :class:`RewardConfig` (nominal, the ``env.reward`` node) and :class:`RecoveryRewardConfig` (recovery,
+``stage.reward``).
 """
 
 from __future__ import annotations
@@ -13,9 +14,43 @@ from dataclasses import dataclass
 
 import torch
 
-from dugmr.sim.config import ConfigError, RewardConfig, check_range
+from dugmr.config import ConfigError, check_range
 
 NOMINAL_TERMS = ("progress", "goal", "collision", "timeout", "near", "close", "reg")
+
+
+@dataclass
+class RewardConfig:
+    """Nominal reward constants (paper Eqs. nominal-progress-reward ... nominal-regularization)."""
+
+    progress: float = 4.0
+    goal: float = 60.0
+    collision: float = -100.0
+    timeout: float = -40.0
+    near: float = -0.125
+    near_range: float = 1.2  # m
+    near_anchor: float = 0.101  # m, reward-shaping anchor (0.19 - 0.089)
+    close: float = -0.1
+    close_speed: float = 0.22  # m/s, normaliser of the clearance decrease per step
+    reg_const: float = -0.04
+    reg_turn: float = -0.1
+    reg_turn_free: float = 1.2  # rad/s
+    reg_slow: float = -0.02
+    reg_slow_speed: float = 0.05  # m/s
+    reg_dv: float = -0.05
+    reg_dv_scale: float = 0.60  # m/s^2
+    reg_dw: float = -0.05
+    reg_dw_scale: float = 7.50  # rad/s^2
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not math.isfinite(v):
+                raise ConfigError(f"reward.{f.name}={v!r} must be finite")
+        for name in ("near_range", "close_speed", "reg_dv_scale", "reg_dw_scale"):
+            check_range(f"reward.{name}", getattr(self, name), 0.0, 1e6, lo_open=True)
+        if self.near_range <= self.near_anchor:
+            raise ConfigError("reward.near_range must exceed reward.near_anchor")
 
 
 def progress(d_before: torch.Tensor, d_after: torch.Tensor, cfg: RewardConfig) -> torch.Tensor:

@@ -30,7 +30,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from dugmr.sim.config import ConfigError, RobotConfig, from_dict
+from dugmr.config import ConfigError, from_dict
+from dugmr.sim.config import RobotConfig
 from dugmr.sim.robot import command_to_action
 
 ACTION_KEY = "action"
@@ -50,7 +51,7 @@ class Controller(TensorDictModuleBase):
         """Build the controller from a config node's parameter fields (``name`` and ``_target_`` removed).
 
         Default: ``cls(config, robot=robot_config_of(env))`` with ``config = from_dict(cls.config_cls, params)``
-        (unknown or out-of-range fields raise :class:`~dugmr.sim.config.ConfigError`); a config field ``dt``
+        (unknown or out-of-range fields raise :class:`~dugmr.config.ConfigError`); a config field ``dt``
         or ``footprint_radius`` left unset is taken from the env (its control step and collision distance).
         Without a ``config_cls`` the controller takes no parameters: ``cls(robot=...)``.
         """

@@ -49,9 +49,10 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase
 
+from dugmr.config import ConfigError, check_range
 from dugmr.control import common
 from dugmr.control.base import Controller
-from dugmr.sim.config import ConfigError, RobotConfig, check_range
+from dugmr.sim.config import RobotConfig
 
 
 @dataclass

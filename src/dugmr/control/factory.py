@@ -11,8 +11,8 @@ import importlib
 from collections.abc import Mapping
 from typing import Any
 
+from dugmr.config import ConfigError
 from dugmr.control.base import Controller
-from dugmr.sim.config import ConfigError
 
 #: controller name -> class path (the ``_target_`` of ``conf/controller/<name>.yaml``)
 CONTROLLERS: dict[str, str] = {

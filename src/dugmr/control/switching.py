@@ -31,8 +31,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from dugmr.config import ConfigError
 from dugmr.control.base import ACTION_KEY, Controller, PolicyController, robot_config_of
-from dugmr.sim.config import ConfigError, RobotConfig
+from dugmr.sim.config import RobotConfig
 
 RECOVERY_KEY = "recovery_active"
 SCORE_KEY = "rvf_score"

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from dugmr.sim.config import from_dict
+from dugmr.config import from_dict
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from dugmr.sim.config import ConfigError, check_range
+from dugmr.config import ConfigError, check_range
 
 
 @dataclass

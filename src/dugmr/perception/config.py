@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from dugmr.sim.config import ConfigError, check_range, from_dict
+from dugmr.config import ConfigError, check_range, from_dict
 
 
 @dataclass

@@ -16,8 +16,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
+from dugmr.config import ConfigError
 from dugmr.perception import kernels
-from dugmr.perception.config import ConfigError, TrackerConfig, tracker_config
+from dugmr.perception.config import TrackerConfig, tracker_config
 from dugmr.perception.tracking import OUTPUT_KEYS, Model, TrackState, robot_frame_outputs, step_torch
 
 

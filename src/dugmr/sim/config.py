@@ -2,41 +2,19 @@
 
 Every constant the simulator uses lives here, with the paper section it comes from or the reason it was
 chosen where the paper leaves it open (see ``docs/simulator.md``). The Hydra group ``conf/env/`` mirrors
-these dataclasses field by field; :func:`from_dict` builds them from a plain mapping, rejecting unknown
-fields and out-of-range values with a message that names the field and the allowed range.
+these dataclasses field by field; :func:`dugmr.config.from_dict` builds them from a plain mapping, rejecting
+unknown fields and out-of-range values with a message that names the field and the allowed range. The reward
+constants (:class:`dugmr.rewards.RewardConfig`) live beside the reward terms.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar
+from typing import Literal
 
-T = TypeVar("T")
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, unknown or out of its allowed range."""
-
-
-def check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    """Raise :class:`ConfigError` naming ``name`` when ``value`` is outside ``[lo, hi]`` (or ``(lo, hi]``)."""
-    bad = not math.isfinite(value) or value > hi or (value <= lo if lo_open else value < lo)
-    if bad:
-        left = "(" if lo_open else "["
-        raise ConfigError(f"{name}={value!r} is outside the allowed range {left}{lo}, {hi}]")
-
-
-def check_interval(name: str, pair: tuple[float, float] | list[float], lo: float, hi: float) -> None:
-    """Check a ``[low, high]`` sampling interval: two values inside ``[lo, hi]`` with low <= high."""
-    if len(pair) != 2:
-        raise ConfigError(f"{name} must be a [low, high] pair, got {pair!r}")
-    check_range(f"{name}[0]", float(pair[0]), lo, hi)
-    check_range(f"{name}[1]", float(pair[1]), lo, hi)
-    if pair[0] > pair[1]:
-        raise ConfigError(f"{name}={list(pair)!r}: low must not exceed high")
+from dugmr.config import ConfigError, check_interval, check_range
+from dugmr.rewards import RewardConfig
 
 
 @dataclass
@@ -241,40 +219,6 @@ class PlannerConfig:
 
 
 @dataclass
-class RewardConfig:
-    """Nominal reward constants (paper Eqs. nominal-progress-reward ... nominal-regularization)."""
-
-    progress: float = 4.0
-    goal: float = 60.0
-    collision: float = -100.0
-    timeout: float = -40.0
-    near: float = -0.125
-    near_range: float = 1.2  # m
-    near_anchor: float = 0.101  # m, reward-shaping anchor (0.19 - 0.089)
-    close: float = -0.1
-    close_speed: float = 0.22  # m/s, normaliser of the clearance decrease per step
-    reg_const: float = -0.04
-    reg_turn: float = -0.1
-    reg_turn_free: float = 1.2  # rad/s
-    reg_slow: float = -0.02
-    reg_slow_speed: float = 0.05  # m/s
-    reg_dv: float = -0.05
-    reg_dv_scale: float = 0.60  # m/s^2
-    reg_dw: float = -0.05
-    reg_dw_scale: float = 7.50  # rad/s^2
-
-    def validate(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not math.isfinite(v):
-                raise ConfigError(f"reward.{f.name}={v!r} must be finite")
-        for name in ("near_range", "close_speed", "reg_dv_scale", "reg_dw_scale"):
-            check_range(f"reward.{name}", getattr(self, name), 0.0, 1e6, lo_open=True)
-        if self.near_range <= self.near_anchor:
-            raise ConfigError("reward.near_range must exceed reward.near_anchor")
-
-
-@dataclass
 class EnvConfig:
     """Everything :class:`dugmr.sim.env.NavEnv` needs."""
 
@@ -323,57 +267,3 @@ class EnvConfig:
                 f"({2 * pl.blocked_distance + pl.resolution:.2f}) or the planner may find no cell in a gap"
             )
 
-
-def from_dict(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
-    """Build dataclass ``cls`` from a mapping, recursing into nested dataclasses.
-
-    Unknown keys raise :class:`ConfigError` naming the key and the allowed ones, so a typo in a Hydra
-    override never silently falls back to a default. Lists become tuples where the field is a tuple.
-    """
-    data = dict(data or {})
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        where = prefix or cls.__name__
-        raise ConfigError(f"unknown field(s) {unknown} in {where}; allowed: {sorted(fields)}")
-    kwargs: dict[str, Any] = {}
-    for name, value in data.items():
-        f = fields[name]
-        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
-        where = f"{prefix}{name}"
-        if dataclasses.is_dataclass(default) and not isinstance(default, type):
-            if not isinstance(value, Mapping):
-                raise ConfigError(f"{where} must be a mapping of its fields, got {value!r}")
-            kwargs[name] = from_dict(type(default), value, prefix=f"{where}.")
-        else:
-            kwargs[name] = _check_type(where, value, default)
-    return cls(**kwargs)
-
-
-def _check_type(where: str, value: Any, default: Any) -> Any:
-    """``value`` converted to the type of ``default``, or :class:`ConfigError` naming the field."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
-            raise ConfigError(f"{where} must be an integer, got {value!r}")
-        return int(value)
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
-    if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where} must be a list, got {value!r}")
-        if default and all(isinstance(d, (int, float)) and not isinstance(d, bool) for d in default):
-            if len(default) == 2 and len(value) != 2:  # [low, high] intervals and (rows, cols) pairs
-                raise ConfigError(f"{where} must have 2 entries, got {list(value)!r}")
-            return tuple(_check_type(f"{where}[{i}]", v, default[0]) for i, v in enumerate(value))
-        return tuple(value)
-    if isinstance(default, str) or default is None:
-        if value is not None and not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
-        return value
-    return value

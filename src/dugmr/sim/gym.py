@@ -15,7 +15,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from dugmr.sim.config import EnvConfig, from_dict
+from dugmr.config import from_dict
+from dugmr.sim.config import EnvConfig
 from dugmr.sim.env import NavEnv
 
 _SENSOR_KEYS = ("scan", "odom", "local_goal", "final_goal", "prev_command")

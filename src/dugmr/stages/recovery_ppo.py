@@ -32,12 +32,12 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 
+from dugmr.config import from_dict
 from dugmr.control.switching import SwitchingController
 from dugmr.loggers import make_logger
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.recovery import RecoveryCollector, semi_mdp_advantage
 from dugmr.rewards import RECOVERY_TERMS, RecoveryRewardConfig
-from dugmr.sim.config import from_dict
 from dugmr.stages.calibrate import load_thresholds
 from dugmr.stages.common import (
     CHECKPOINT_VERSION,

@@ -30,12 +30,12 @@ def rollout(run: Path, controller: str, benchmark: str, tasks: list[int], max_st
     pedestrian xy per step, outcome, and the world geometry of each env slot."""
     from tensordict import TensorDict
 
+    from dugmr.artifacts import load_policy
     from dugmr.control.base import PolicyController
     from dugmr.control.switching import SwitchingController
     from dugmr.envs import make_env
     from dugmr.sim.robot import command_to_action
     from dugmr.stages.evaluate import batch_seed, env_requirements, resolve_world_file, select_tasks
-    from dugmr.stages.nominal_ppo import load_policy
 
     cfg = OmegaConf.load(run / "config.yaml")
     node = OmegaConf.create({"checkpoint": str(run / "nominal.pt")})

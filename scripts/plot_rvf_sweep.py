@@ -28,9 +28,10 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
+from dugmr.artifacts import load_rvf  # noqa: E402
+from dugmr.models import LOGIT_KEY  # noqa: E402
 from dugmr.sim.planner import BLOCKED_COST  # noqa: E402
 from dugmr.stages.nominal_ppo import build_env  # noqa: E402
-from dugmr.stages.rvf_train import LOGIT_KEY, load_rvf  # noqa: E402
 
 # (label, direction in the world frame, speed m/s): the paper's four panels; "down" is -y in the figure
 STATES = [

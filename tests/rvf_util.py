@@ -12,8 +12,9 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from dugmr.artifacts import atomic_save
 from dugmr.models import make_actor, make_critic
-from dugmr.stages.common import atomic_save, config_hash
+from dugmr.stages.common import config_hash
 from dugmr.stages.nominal_ppo import build_env, checkpoint_state
 
 ROOT = Path(__file__).resolve().parents[1]

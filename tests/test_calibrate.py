@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dugmr.artifacts import load_thresholds
 from dugmr.risk.metrics import rates_at, warning_times
 from dugmr.stages import calibrate, rvf_collect, rvf_train
 from dugmr.stages.calibrate import candidate_table, choose
@@ -188,7 +189,7 @@ def test_the_stage_records_infeasibility_and_picks_nothing(trained, capsys):
     out = json.loads((trained / "thresholds.json").read_text())
     assert out["feasible"] is False and out["eps_on"] is None and out["eps_return"] is None and out["closest"]
     with pytest.raises(ValueError, match="feasible"):
-        calibrate.load_thresholds(trained / "thresholds.json")
+        load_thresholds(trained / "thresholds.json")
     calibrate.run(
         compose_cfg(
             trained,

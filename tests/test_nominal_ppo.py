@@ -22,11 +22,12 @@ from torchrl.modules import ValueOperator
 from torchrl.objectives.value import GAE
 
 from dugmr import rewards
+from dugmr.artifacts import atomic_save, load_checkpoint, load_policy
 from dugmr.envs import make_env
 from dugmr.loggers import CSVLogger, make_logger
 from dugmr.models import make_actor, make_critic
 from dugmr.stages import nominal_ppo
-from dugmr.stages.common import atomic_save, config_hash, load_checkpoint
+from dugmr.stages.common import config_hash
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -147,7 +148,7 @@ def test_checkpoint_round_trip(two_runs):
     ckpt = load_checkpoint(dirs[0] / "nominal.pt", observation="ogm")
     actor = make_actor(env.observation_spec, env.action_spec, ckpt["model"])
     actor.load_state_dict(ckpt["actor"])
-    loaded = nominal_ppo.load_policy(dirs[0] / "nominal.pt", "ogm", env)
+    loaded = load_policy(dirs[0] / "nominal.pt", "ogm", env)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         torch.testing.assert_close(actor(td.clone())["action"], loaded(td.clone())["action"])
     critic = make_critic(env.observation_spec, ckpt["model"])

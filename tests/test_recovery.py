@@ -178,8 +178,8 @@ def run_dir(tmp_path_factory):
 
 
 def test_recovery_stage_trains_and_resumes(run_dir):
+    from dugmr.artifacts import load_checkpoint
     from dugmr.stages import recovery_ppo
-    from dugmr.stages.common import load_checkpoint
 
     cfg = compose_cfg(run_dir, *STAGE, "stage.total_frames=64")
     out = recovery_ppo.run(cfg)
@@ -211,7 +211,7 @@ def test_switching_controller_on_the_evaluation_stage(run_dir, tmp_path):
     from dugmr.stages import evaluate
 
     if not (run_dir / "recovery.pt").is_file():  # run alone: a recovery policy as the stage would write it
-        from dugmr.stages.common import atomic_save, load_checkpoint
+        from dugmr.artifacts import atomic_save, load_checkpoint
 
         atomic_save(load_checkpoint(run_dir / "nominal.pt") | {"stage": "recovery"}, run_dir / "recovery.pt")
     cfg = compose_cfg(
@@ -234,10 +234,10 @@ def test_switching_controller_on_the_evaluation_stage(run_dir, tmp_path):
 def test_collector_returns_a_short_batch_or_fails_when_the_rvf_never_triggers(run_dir):
     from omegaconf import OmegaConf
 
+    from dugmr.artifacts import load_policy, load_rvf
     from dugmr.models import make_actor
     from dugmr.recovery import RecoveryCollector
-    from dugmr.stages.nominal_ppo import build_env, load_policy
-    from dugmr.stages.rvf_train import load_rvf
+    from dugmr.stages.nominal_ppo import build_env
 
     cfg = OmegaConf.load(run_dir / "config.yaml")
     env = build_env(cfg, 4, 0, exclude=["scan", "tracks", "truth", "final_goal"])

@@ -17,11 +17,11 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from dugmr.artifacts import load_checkpoint, load_rvf
 from dugmr.risk import dataset as rvf_dataset
 from dugmr.risk.dataset import OUTCOME_COLLISION, RVFDataset, episode_split, hash_uniform
 from dugmr.risk.metrics import auroc, average_precision, brier, pos_weight_from, weighted_bce
 from dugmr.stages import rvf_collect, rvf_train
-from dugmr.stages.common import load_checkpoint
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rvf_util import ROOT, compose_cfg, make_nominal_checkpoint  # noqa: E402
@@ -192,9 +192,9 @@ def test_training_writes_a_checked_checkpoint_and_resumes(collected, policy, tmp
     assert ckpt["uncalibrated"] and ckpt["stage"] == "rvf"
     for k, v in ckpt["rvf"].items():  # an independent network: no tensor equal to one of the policy's
         assert not any(a.shape == v.shape and torch.equal(a, v) for a in nominal["actor"].values()), k
-    rvf = rvf_train.load_rvf(tmp_path / "rvf.pt", observation="ogm", config_hash=nominal["config_hash"])
+    rvf = load_rvf(tmp_path / "rvf.pt", observation="ogm", config_hash=nominal["config_hash"])
     with pytest.raises(ValueError, match="'ogm'"):
-        rvf_train.load_rvf(tmp_path / "rvf.pt", observation="dugm")
+        load_rvf(tmp_path / "rvf.pt", observation="dugm")
     ds = RVFDataset(ds_dir)
     logits = rvf_train.predict(rvf, ds, torch.arange(len(ds)), 64)
     assert logits.shape == (len(ds),) and torch.isfinite(logits).all()

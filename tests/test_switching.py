@@ -14,10 +14,10 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
+from dugmr.artifacts import atomic_save, load_checkpoint
 from dugmr.config import ConfigError
 from dugmr.control.switching import SwitchingController, check_thresholds, switch_rule
 from dugmr.sim.config import RobotConfig
-from dugmr.stages.common import atomic_save, load_checkpoint
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rvf_util import make_nominal_checkpoint, make_rvf_artifacts  # noqa: E402

@@ -29,7 +29,9 @@ from typing import Any, ClassVar
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from dugmr.artifacts import load_policy
 from dugmr.config import ConfigError, from_dict
 from dugmr.sim.config import RobotConfig
 from dugmr.sim.robot import command_to_action
@@ -129,13 +131,9 @@ class PolicyController(Controller):
     def from_node(cls, node: Mapping[str, Any], checkpoint: Any, env: Any, observation: str) -> Controller:
         """The controller of a config node (``conf/controller/policy.yaml``) with its nominal ``checkpoint``
         (a checked path) loaded for ``env`` and ``observation``."""
-        from dugmr.stages.nominal_ppo import load_policy
-
         return cls.from_config({"actor": load_policy(checkpoint, observation, env)}, env)
 
     def act(self, td: TensorDictBase) -> torch.Tensor:
-        from torchrl.envs.utils import ExplorationType, set_exploration_type
-
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             out = self.actor(td.select(*self.actor.in_keys).clone(False))
         return out.get(ACTION_KEY)

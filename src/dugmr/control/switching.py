@@ -29,11 +29,15 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from dugmr.artifacts import load_checkpoint, load_policy, load_rvf
 from dugmr.config import ConfigError
 from dugmr.control.base import ACTION_KEY, Controller, PolicyController, robot_config_of
+from dugmr.models import LOGIT_KEY
 from dugmr.sim.config import RobotConfig
+from dugmr.sim.robot import command_to_action
 
 RECOVERY_KEY = "recovery_active"
 SCORE_KEY = "rvf_score"
@@ -60,10 +64,6 @@ def check_thresholds(eps_on: Any, eps_return: Any) -> tuple[float, float]:
 
 def stop_policy(robot: RobotConfig) -> TensorDictModuleBase:
     """A 'recovery policy' that commands v = 0, w = 0 (``controller.recovery=stop``: the stop-on-risk ablation)."""
-    from tensordict.nn import TensorDictModule
-
-    from dugmr.sim.robot import command_to_action
-
     stop = command_to_action(torch.zeros(1, 2), robot).clamp(-1.0, 1.0).float()
     return TensorDictModule(
         lambda q: stop.to(q.device).expand(q.shape[0], 2).clone(),
@@ -141,10 +141,6 @@ class SwitchingController(PolicyController):
             ValueError: an artifact was made for another observation type or another env/observation/tracker/
                 model config (config hash) than the nominal policy, or the thresholds for another RVF.
         """
-        from dugmr.stages.common import load_checkpoint
-        from dugmr.stages.nominal_ppo import load_policy
-        from dugmr.stages.rvf_train import load_rvf
-
         stop_recovery = str(recovery) == "stop"  # the ablation: stop while the RVF says risky (no learned recovery)
         paths = {"nominal": Path(nominal), "rvf": Path(rvf), "recovery": Path(recovery), "thresholds": Path(thresholds)}
         for field, p in paths.items():
@@ -202,11 +198,9 @@ class SwitchingController(PolicyController):
     def score(self, td: TensorDictBase) -> torch.Tensor:
         """The RVF score r_t [B] of the step ``td`` (sigmoid of the logit)."""
         out = self.rvf(td.select(*self.rvf.in_keys).clone(False))
-        return torch.sigmoid(out.get("rvf_logit").reshape(-1).float())
+        return torch.sigmoid(out.get(LOGIT_KEY).reshape(-1).float())
 
     def _deterministic(self, actor: TensorDictModuleBase, td: TensorDictBase) -> torch.Tensor:
-        from torchrl.envs.utils import ExplorationType, set_exploration_type
-
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             return actor(td.select(*actor.in_keys).clone(False)).get(ACTION_KEY).float()
 

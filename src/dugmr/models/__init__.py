@@ -2,7 +2,7 @@
 
 from dugmr.models.config import ConvConfig, GridScalarConfig, model_config
 from dugmr.models.encoders import GridEncoder, HistoryEncoder, ScalarEncoder
-from dugmr.models.factory import make_actor, make_critic, make_rvf, observation_layout
+from dugmr.models.factory import LOGIT_KEY, make_actor, make_critic, make_rvf, observation_layout
 from dugmr.models.networks import (
     ActorNetwork,
     CriticNetwork,
@@ -12,6 +12,7 @@ from dugmr.models.networks import (
 )
 
 __all__ = [
+    "LOGIT_KEY",
     "ActorNetwork",
     "ConvConfig",
     "CriticNetwork",

@@ -21,6 +21,7 @@ from dugmr.models.config import GridScalarConfig, model_config
 from dugmr.models.networks import ActorNetwork, ArrayKind, CriticNetwork, RiskValueNetwork
 
 SCALARS_KEY = ("observation", "scalars")
+LOGIT_KEY = "rvf_logit"  # what the RVF module writes: its logit (sigmoid -> uncalibrated risk score)
 
 
 def observation_layout(observation_spec: Composite) -> tuple[ArrayKind, tuple[str, str], tuple[int, ...], int]:
@@ -84,4 +85,4 @@ def make_rvf(observation_spec: Composite, cfg: GridScalarConfig | Mapping[str, A
     """The RVF (risk stage) as a ``TensorDictModule`` writing ``rvf_logit`` [..., 1]."""
     mcfg = model_config(cfg)
     kind, key, shape, q_dim = observation_layout(observation_spec)
-    return TensorDictModule(RiskValueNetwork(kind, shape, q_dim, mcfg), [key, SCALARS_KEY], ["rvf_logit"])
+    return TensorDictModule(RiskValueNetwork(kind, shape, q_dim, mcfg), [key, SCALARS_KEY], [LOGIT_KEY])

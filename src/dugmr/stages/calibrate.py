@@ -13,13 +13,13 @@ eps_return = return_ratio * eps_on. When none is feasible the stage says so loud
 candidates and records ``feasible: false`` with ``eps_on: null`` (unless ``fallback: closest``, which
 fills in the closest one but still records ``feasible: false``).
 
-Writes ``thresholds.json`` (the choice, its metrics, the constraints and the candidate table), the full
+Writes ``thresholds.json`` (the choice, its metrics, the constraints and the candidate table; read back by
+``dugmr.artifacts.load_thresholds``), the full
 table as ``thresholds_candidates.csv``, and the figures ``rvf_roc.png``, ``rvf_pr.png``, ``rvf_score_ttc.png``.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -28,10 +28,10 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from dugmr.artifacts import load_checkpoint, load_rvf
 from dugmr.risk.dataset import VAL, RVFDataset, atomic_write_json
 from dugmr.risk.metrics import auroc, average_precision, rates_at, roc_curve, warning_times
-from dugmr.stages.common import load_checkpoint
-from dugmr.stages.rvf_train import load_rvf, predict
+from dugmr.stages.rvf_train import predict
 
 FIELDS = ("eps", "recall", "fpr", "warning_s", "event_recall")
 
@@ -278,11 +278,3 @@ def plot_figures(run_dir: Path, score, label, weight, ttc, dt: float, out: dict[
     )
     ax.legend(loc="upper right", fontsize=8)
     save(fig, "rvf_score_ttc.png")
-
-
-def load_thresholds(path: str | Path) -> dict[str, Any]:
-    """thresholds.json; raises when it records no feasible choice and no fallback."""
-    out = json.loads(Path(path).read_text())
-    if out.get("eps_on") is None:
-        raise ValueError(f"{path}: calibration found no feasible threshold (feasible: false); see its 'closest'")
-    return out

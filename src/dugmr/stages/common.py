@@ -1,7 +1,8 @@
-"""Helpers every learning stage shares: run directory and resume, config hash, atomic checkpoints, RNG
-state, time split, progress bar, validation evaluation and the learning-curve figure.
+"""Helpers every learning stage shares: run directory and resume, config hash, RNG state, time split,
+progress bar, validation evaluation and the learning-curve figure.
 
 The stage functions themselves stay top to bottom (``stages/nominal_ppo.py``); nothing here owns a loop.
+Checkpoints (atomic save, checked load) and the loaders of the stages' artifacts are in ``dugmr/artifacts.py``.
 """
 
 from __future__ import annotations
@@ -23,8 +24,6 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-CHECKPOINT_VERSION = 1
 
 # --- run directory, config, hash ----------------------------------------------------------------------
 
@@ -103,28 +102,7 @@ def _yaml_value(text: str) -> Any:
     return yaml.safe_load(text)
 
 
-# --- checkpoints --------------------------------------------------------------------------------------
-
-
-def atomic_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save`` to a temporary file in the same directory, flush, fsync, then rename over ``path``.
-
-    A ``kill -9`` at any moment leaves either the old file or the new one, never a torn one.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)  # the rename itself survives a power cut
-    finally:
-        os.close(dir_fd)
-    return path
+# --- RNG state ----------------------------------------------------------------------------------------
 
 
 def rng_state(env: EnvBase | None = None) -> dict[str, Any]:
@@ -155,30 +133,6 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)  # noqa: NPY002 - seeds the global generator libraries use
     random.seed(seed)
-
-
-def load_checkpoint(
-    path: str | Path, observation: str | None = None, config_hash: str | None = None, map_location: Any = "cpu"
-) -> dict[str, Any]:
-    """Load a checkpoint written by a stage and check what it was made for.
-
-    Raises:
-        ValueError: the checkpoint was trained on another observation type than ``observation`` (the message
-            names both), or its config hash differs from ``config_hash``.
-    """
-    ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    had = ckpt.get("observation")
-    if observation is not None and had != observation:
-        raise ValueError(
-            f"checkpoint {path} was trained with observation '{had}', but observation '{observation}' was "
-            "requested; load it with the same observation type"
-        )
-    if config_hash is not None and ckpt.get("config_hash") != config_hash:
-        raise ValueError(
-            f"checkpoint {path} has config hash {str(ckpt.get('config_hash'))[:12]} but this config hashes to "
-            f"{config_hash[:12]}: env, observation, tracker or model settings differ"
-        )
-    return ckpt
 
 
 # --- time split ---------------------------------------------------------------------------------------

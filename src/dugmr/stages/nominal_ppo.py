@@ -11,7 +11,8 @@ advantage -> PPO epochs -> log / evaluate / checkpoint. Writes to the run direct
     config.yaml                the resolved config
     checkpoints/latest.pt      every ``checkpoint.every`` updates, atomically: networks, optimizer, RNG
                                states, frame and update counts, observation type, config hash
-    nominal.pt                 the final policy and critic (what the next stages load)
+    nominal.pt                 the final policy and critic (what the next stages load:
+                               ``dugmr.artifacts.load_policy``)
     metrics.csv, metrics.jsonl one row per update (train/*, reward/*, loss/*, time/*, eval/*)
     curve.png                  learning curve
 """
@@ -21,7 +22,6 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -34,18 +34,16 @@ from torchrl.envs import EnvBase, ExcludeTransform, RewardSum, StepCounter
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+from dugmr.artifacts import CHECKPOINT_VERSION, atomic_save, load_checkpoint
 from dugmr.envs import make_env
 from dugmr.loggers import make_logger
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.stages.common import (
-    CHECKPOINT_VERSION,
     Progress,
     Timers,
-    atomic_save,
     config_hash,
     evaluate,
     instrument_env,
-    load_checkpoint,
     plot_curves,
     ppo_epochs,
     prepare_run,
@@ -338,11 +336,3 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         flush=True,
     )
     return result
-
-
-def load_policy(path: str | Path, observation: str, env: EnvBase, config_hash: str | None = None) -> torch.nn.Module:
-    """The trained actor of ``nominal.pt`` (or a ``latest.pt``) for ``env``; fails on another observation type."""
-    ckpt = load_checkpoint(path, observation=observation, config_hash=config_hash)
-    actor = make_actor(env.observation_spec, env.action_spec, ckpt["model"])
-    actor.load_state_dict(ckpt["actor"])
-    return actor

@@ -32,21 +32,26 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 
+from dugmr.artifacts import (
+    CHECKPOINT_VERSION,
+    adopt_policy_config,
+    atomic_save,
+    load_checkpoint,
+    load_policy,
+    load_rvf,
+    load_thresholds,
+)
 from dugmr.config import from_dict
 from dugmr.control.switching import SwitchingController
 from dugmr.loggers import make_logger
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.recovery import RecoveryCollector, semi_mdp_advantage
 from dugmr.rewards import RECOVERY_TERMS, RecoveryRewardConfig
-from dugmr.stages.calibrate import load_thresholds
 from dugmr.stages.common import (
-    CHECKPOINT_VERSION,
     Progress,
-    atomic_save,
     config_hash,
     evaluate,
     first_episode_outcomes,
-    load_checkpoint,
     outcome_summary,
     ppo_epochs,
     resolved,
@@ -54,9 +59,7 @@ from dugmr.stages.common import (
     seed_everything,
     set_rng_state,
 )
-from dugmr.stages.nominal_ppo import build_env, load_policy
-from dugmr.stages.rvf_collect import adopt_policy_config
-from dugmr.stages.rvf_train import load_rvf
+from dugmr.stages.nominal_ppo import build_env
 
 OUTCOMES = ("success", "collision", "timeout")
 

@@ -28,6 +28,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from dugmr.artifacts import SECTIONS, adopt_policy_config, load_checkpoint, load_policy
 from dugmr.risk.dataset import (
     MANIFEST,
     OUTCOME_COLLISION,
@@ -44,10 +45,8 @@ from dugmr.risk.dataset import (
     write_shard,
 )
 from dugmr.risk.labels import episode_labels
-from dugmr.stages.common import config_hash, load_checkpoint, resolved, seed_everything
-from dugmr.stages.nominal_ppo import build_env, load_policy
-
-SECTIONS = ("env", "observation", "perception", "model")
+from dugmr.stages.common import config_hash, resolved, seed_everything
+from dugmr.stages.nominal_ppo import build_env
 
 
 def file_sha256(path: str | Path) -> str:
@@ -56,33 +55,6 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def policy_run_config(policy: Path, setting: str | None) -> Path | None:
-    """The ``config.yaml`` of the run that trained ``policy`` (``auto``: beside it or one level up)."""
-    if setting in (None, "none", "null", ""):
-        return None
-    if setting != "auto":
-        return Path(str(setting))
-    for d in (policy.parent, policy.parent.parent):
-        if (d / "config.yaml").is_file():
-            return d / "config.yaml"
-    return None
-
-
-def adopt_policy_config(cfg: DictConfig, policy: Path, setting: str | None) -> tuple[DictConfig, Path | None]:
-    """``cfg`` with env, observation, perception and model taken from the policy's run config (when found):
-    the dataset must be made with the observations the policy was trained on."""
-    src = policy_run_config(policy, setting)
-    if src is None:
-        return cfg, None
-    saved = OmegaConf.load(src)
-    cfg = cfg.copy()
-    OmegaConf.set_struct(cfg, False)
-    for k in SECTIONS:
-        if k in saved:
-            cfg[k] = saved[k]  # type: ignore[index]  # cfg is a DictConfig
-    return cfg, src
 
 
 def load_frozen_policy(cfg: DictConfig, env: Any) -> tuple[torch.nn.Module, str]:

@@ -12,7 +12,8 @@ episode-held-out split: weighted AUROC, AUPRC (average precision), Brier score a
 FPR at ``stage.thresholds``; early stopping on validation AUPRC. The output is an uncalibrated risk score:
 class weighting moves the sigmoid away from P(collision within H); thresholds come from ``calibrate``.
 
-Writes: ``rvf.pt`` (best epoch, atomic; observation type and config hash as the nominal stage),
+Writes: ``rvf.pt`` (best epoch, atomic; observation type and config hash as the nominal stage; read back by
+``dugmr.artifacts.load_rvf``),
 ``checkpoints/rvf_latest.pt`` (every epoch: optimizer, counters, RNG), ``rvf_metrics.jsonl``, ``rvf_curve.png``.
 """
 
@@ -31,21 +32,11 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 
-from dugmr.models import count_parameters, make_rvf
+from dugmr.artifacts import CHECKPOINT_VERSION, atomic_save, load_checkpoint
+from dugmr.models import LOGIT_KEY, count_parameters, make_rvf
 from dugmr.risk.dataset import TRAIN, VAL, RVFDataset, fingerprint
 from dugmr.risk.metrics import auroc, average_precision, brier, pos_weight_from, rates_at, weighted_bce
-from dugmr.stages.common import (
-    CHECKPOINT_VERSION,
-    atomic_save,
-    config_hash,
-    load_checkpoint,
-    resolved,
-    rng_state,
-    seed_everything,
-    set_rng_state,
-)
-
-LOGIT_KEY = "rvf_logit"
+from dugmr.stages.common import config_hash, resolved, rng_state, seed_everything, set_rng_state
 
 
 def rvf_checkpoint(
@@ -64,18 +55,6 @@ def rvf_checkpoint(
         "uncalibrated": True,
         **extra,
     }
-
-
-def load_rvf(path: str | Path, observation: str | None = None, config_hash: str | None = None) -> torch.nn.Module:
-    """The RVF of ``rvf.pt`` as a ``TensorDictModule`` writing ``rvf_logit`` (sigmoid -> uncalibrated score)."""
-    from torchrl.data import Composite, Unbounded
-
-    ckpt = load_checkpoint(path, observation=observation, config_hash=config_hash)
-    shapes = ckpt["observation_shapes"]
-    spec = Composite(observation=Composite({k: Unbounded(shape=tuple(v)) for k, v in shapes.items()}))
-    rvf = make_rvf(spec, ckpt["model"])
-    rvf.load_state_dict(ckpt["rvf"])
-    return rvf.eval()
 
 
 @torch.no_grad()

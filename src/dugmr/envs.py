@@ -10,14 +10,16 @@ import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from dugmr.config import from_dict
+from dugmr.observations import OBSERVATIONS
+from dugmr.observations.config import ObservationConfig
+from dugmr.perception import Tracker
+from dugmr.perception import tracker_config as make_tracker_config
 from dugmr.sim.config import EnvConfig
 from dugmr.sim.env import NavEnv
 
 
 def observation_names() -> list[str]:
     """Valid values of ``observation``: ``"none"`` (raw sensor keys) and every registered representation."""
-    from dugmr.observations import OBSERVATIONS
-
     return ["none", *OBSERVATIONS]
 
 
@@ -70,9 +72,6 @@ def make_env(
 
 def make_tracker(env_cfg: EnvConfig, tracker_config: Any = None) -> Any:
     """A :class:`~dugmr.perception.Tracker` matched to the env's LiDAR and control step."""
-    from dugmr.perception import Tracker
-    from dugmr.perception import tracker_config as make_tracker_config
-
     tcfg = make_tracker_config(
         tracker_config, num_beams=env_cfg.lidar.num_beams, range_max=env_cfg.lidar.range_max, dt=env_cfg.dt
     )
@@ -83,9 +82,6 @@ def observation_transforms(
     observation: str, env_cfg: EnvConfig, observation_config: Any = None, tracker_config: Any = None
 ) -> list:
     """The transforms that turn sensor keys into ``observation`` (tracker first when needed)."""
-    from dugmr.observations import OBSERVATIONS
-    from dugmr.observations.config import ObservationConfig
-
     cls = OBSERVATIONS[observation]
     if isinstance(observation_config, ObservationConfig):
         ocfg = observation_config

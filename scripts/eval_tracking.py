@@ -3,7 +3,7 @@
     python scripts/eval_tracking.py                       # 3 motion modes x 16 envs x 600 steps, seed 0
     python scripts/eval_tracking.py --num-envs 8 --steps 300 --no-docs --json runs/tracking.json
 
-Runs :func:`dugmr.perception.evaluation.evaluate_all` over the procedural training worlds with scripted
+Runs :func:`dugmr.benchmark.tracking.evaluate_all` over the procedural training worlds with scripted
 (planner pursuit), random and rotate-in-place robot motion, scoring two trackers on the same rollouts: the
 default (batched greedy association, numba) and the Hungarian reference (scipy, per environment). Prints
 one Markdown table per tracker and checks the floors of the tracking issue: recall >= 0.90, precision >=
@@ -75,7 +75,7 @@ def main() -> None:
 
     import torch
 
-    from dugmr.perception.evaluation import MODES, evaluate_all
+    from dugmr.benchmark.tracking import MODES, evaluate_all
 
     torch.set_num_threads(1)
     result = evaluate_all(MODES, num_envs=args.num_envs, steps=args.steps, seed=args.seed, configs=TRACKERS)

@@ -18,8 +18,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from dugmr import make_env  # noqa: E402
+from dugmr.control.scripted import GoalSeekingController  # noqa: E402
 from dugmr.observations import OBSERVATIONS  # noqa: E402
-from dugmr.stages.demo import goal_seeking_action  # noqa: E402
 
 CHANNELS = {
     "ogm": ["U_t (unsafe)", "S_t (endpoints)"],
@@ -33,11 +33,12 @@ CHANNELS = {
 def scene(seed: int, steps: int) -> dict[str, TensorDict]:
     """Run every representation on the same trajectory (same seed, same actions) and keep the last step."""
     out = {}
+    seeker = GoalSeekingController()
     for name in OBSERVATIONS:
         env = make_env(num_envs=1, observation=name, seed=seed, config={"pedestrians": {"count": (5, 5)}})
         td = env.reset()
         for _ in range(steps):
-            td = env.step(TensorDict({**td.to_dict(), "action": goal_seeking_action(td["local_goal"])}, [1]))["next"]
+            td = env.step(TensorDict({**td.to_dict(), "action": seeker.act(td)}, [1]))["next"]
             if bool(td["done"][0]):
                 break
         out[name] = td

@@ -1,7 +1,7 @@
 """Write a GIF of one episode: ``python scripts/render_episode.py --out runs/episode.gif [--seed 0]``.
 
-The robot is driven by the scripted goal-seeking controller of the demo stage (or random actions with
-``--random``); pass ``--world-file`` to render a fixed map.
+The robot is driven by the scripted goal-seeking controller of the demo stage (``dugmr.control.scripted``), or
+by random actions with ``--random``; pass ``--world-file`` to render a fixed map.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import argparse
 from tensordict import TensorDict
 
 from dugmr import make_env
+from dugmr.control.scripted import GoalSeekingController
 from dugmr.sim.render import write_gif
-from dugmr.stages.demo import goal_seeking_action
 
 
 def main() -> None:
@@ -25,10 +25,11 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=480)
     args = ap.parse_args()
     env = make_env(num_envs=1, seed=args.seed, world_file=args.world_file, max_steps=args.steps)
+    seeker = GoalSeekingController()
     td = env.reset()
     frames = [env.render(0, size=args.size)]
     for _ in range(args.steps):
-        action = env.action_spec.rand() if args.random else goal_seeking_action(td["local_goal"])
+        action = env.action_spec.rand() if args.random else seeker.act(td)
         td = env.step(TensorDict({**td.to_dict(), "action": action}, batch_size=[1]))["next"]
         frames.append(env.render(0, size=args.size))
         if bool(td["done"][0]):

@@ -16,6 +16,7 @@ from tensordict import TensorDict
 from dugmr.benchmark import PAPER_TABLE_I, EpisodeMetrics, summarize
 from dugmr.cli import CONF_DIR
 from dugmr.control.base import Controller
+from dugmr.control.scripted import GoalSeekingController
 from dugmr.envs import make_env
 from dugmr.stages import evaluate, report
 from dugmr.stages.common import evaluate as nominal_evaluate
@@ -31,19 +32,6 @@ def compose_cfg(tmp_path: Path, *overrides: str):
 
 def read_records(run_dir: Path) -> list[dict]:
     return [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines()]
-
-
-class GoalSeeker(Controller):
-    """Scripted pursuit of the local goal (turn towards it, drive when facing it)."""
-
-    def __init__(self, robot=None):
-        super().__init__(in_keys=["local_goal"], robot=robot)
-
-    def act(self, td):
-        bearing = torch.atan2(td["local_goal"][:, 1], td["local_goal"][:, 0])
-        a_w = (3.0 * bearing / torch.pi).clamp(-1, 1)
-        a_v = torch.where(bearing.abs() < 0.6, torch.ones_like(bearing), -torch.ones_like(bearing))
-        return torch.stack([a_v, a_w], dim=-1)
 
 
 class ScanTurner(Controller):
@@ -285,9 +273,9 @@ def test_summary_by_hand():
 def test_procedural_benchmark_matches_the_nominal_eval():
     n, steps = 32, 400
     ours = evaluate.run_batch(
-        make_env(num_envs=n, seed=10007), GoalSeeker(), [{"task": i} for i in range(n)], 10007, steps, False
+        make_env(num_envs=n, seed=10007), GoalSeekingController(), [{"task": i} for i in range(n)], 10007, steps, False
     )
-    theirs = nominal_evaluate(GoalSeeker(), make_env(num_envs=n, seed=10007), 10007, steps)
+    theirs = nominal_evaluate(GoalSeekingController(), make_env(num_envs=n, seed=10007), 10007, steps)
     s = summarize(ours)
     assert s["success_rate"] == pytest.approx(theirs["eval/SR"]) and s["collision_rate"] == pytest.approx(
         theirs["eval/CR"]

@@ -6,21 +6,14 @@ import json
 from pathlib import Path
 from typing import Any
 
-import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
 from dugmr.benchmarking import env_speed
+from dugmr.control.base import robot_config_of
+from dugmr.control.scripted import GoalSeekingController
 from dugmr.envs import make_env
 from dugmr.sim.render import write_gif
-
-
-def goal_seeking_action(local_goal: torch.Tensor) -> torch.Tensor:
-    """Scripted pursuit of the local goal (robot frame [B, 2]): turn towards it, drive when facing it."""
-    bearing = torch.atan2(local_goal[:, 1], local_goal[:, 0])
-    a_w = (1.5 * bearing / torch.pi * 2).clamp(-1, 1)
-    a_v = torch.where(bearing.abs() < 0.6, torch.ones_like(bearing), -torch.ones_like(bearing))
-    return torch.stack([a_v, a_w], dim=-1)
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -30,12 +23,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     env_cfg: dict[str, Any] = OmegaConf.to_container(cfg.env, resolve=True)  # type: ignore[assignment]
     env_cfg["max_steps"] = int(st.max_steps)
     env = make_env(num_envs=int(st.num_envs), seed=int(cfg.seed), device=cfg.device, config=env_cfg)
+    seeker = GoalSeekingController(robot_config_of(env))
     td = env.reset()
     frames = [env.render(0)]
     outcome = "running"
     steps = 0
     for steps in range(1, int(st.max_steps) + 1):
-        action = goal_seeking_action(td["local_goal"])
+        action = seeker.act(td)
         td = env.step(TensorDict({**td.to_dict(), "action": action}, batch_size=td.batch_size))["next"]
         if steps % int(st.gif_every) == 0:
             frames.append(env.render(0))

@@ -17,7 +17,7 @@ every step's confirmed, reported tracks (``("tracks", "valid")``) against the gr
 * **ID switches**: a visible pedestrian matched to a different track id than at its previous match in the
   episode; reported per 100 pedestrian-seconds of visibility.
 
-Robot motion modes: ``scripted`` (pursuit of the planner's local goal, as in the demo stage), ``random``
+Robot motion modes: ``scripted`` (pursuit of the planner's local goal: ``dugmr.control.scripted``), ``random``
 (uniform random actions held for 5-20 steps) and ``rotate`` (turning in place at a random constant rate).
 """
 
@@ -34,6 +34,9 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import Compose, TransformedEnv
 
+from dugmr.control.base import robot_config_of
+from dugmr.control.scripted import GoalSeekingController
+from dugmr.envs import make_env
 from dugmr.perception.config import TrackerConfig, tracker_config
 from dugmr.perception.transform import Tracker
 from dugmr.sim import geometry
@@ -149,7 +152,7 @@ class Scorer:
 
     def update(self, tracks: TensorDictBase, gt_pos: torch.Tensor, gt_vel: torch.Tensor, gt_mask: torch.Tensor,
                visible: torch.Tensor) -> None:
-        from scipy.optimize import linear_sum_assignment
+        from scipy.optimize import linear_sum_assignment  # scipy: an optional (dev) dependency, needed only here
 
         t = self.tally
         t.steps += 1
@@ -194,12 +197,16 @@ class Scorer:
                 self.last_id[b, p] = tid[b, m]
 
 
-def _actions(mode: Mode, td: TensorDictBase, hold: dict[str, torch.Tensor], gen: torch.Generator) -> torch.Tensor:
+def _actions(
+    mode: Mode,
+    td: TensorDictBase,
+    hold: dict[str, torch.Tensor],
+    gen: torch.Generator,
+    seeker: GoalSeekingController,
+) -> torch.Tensor:
     b = td.batch_size[0]
     if mode == "scripted":
-        from dugmr.stages.demo import goal_seeking_action
-
-        return goal_seeking_action(td["local_goal"])
+        return seeker.act(td)
     if "left" not in hold:
         hold["left"] = torch.zeros(b, dtype=torch.int64)
         hold["action"] = torch.zeros(b, 2)
@@ -242,8 +249,6 @@ def evaluate(
     Returns:
         ``{"mode", "num_envs", "steps", "episodes", "wall_s", "trackers": {name: summary}}``.
     """
-    from dugmr.envs import make_env
-
     configs = dict(configs or {"default": None})
     cfgs = {name: tracker_config(c) for name, c in configs.items()}
     base = make_env(num_envs, seed=seed, config=dict(env_config or {}))
@@ -253,6 +258,7 @@ def evaluate(
     p = base.generator.num_pedestrians
     scorers = {name: Scorer(num_envs, p, gate=gate) for name in cfgs}
     hold: dict[str, torch.Tensor] = {}
+    seeker = GoalSeekingController(robot_config_of(base))
     lid = base.cfg.lidar
     t0 = time.perf_counter()
     td = env.reset()
@@ -260,7 +266,7 @@ def evaluate(
     for _ in range(steps):
         ws = base.world_state()
         geo = {k: ws[k].clone() for k in ("segments", "seg_mask", "circles", "circ_mask")}
-        td["action"] = _actions(mode, td, hold, gen)
+        td["action"] = _actions(mode, td, hold, gen, seeker)
         out, td = env.step_and_maybe_reset(td)
         nxt = out["next"]
         truth = nxt["truth"]

@@ -16,7 +16,7 @@ import argparse
 import subprocess
 import sys
 
-from dugmr.benchmarking import env_speed
+from dugmr.speed import env_speed
 
 
 def main() -> None:
@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> None:
     print(env_speed.table(rows))
     overhead = []
     if args.tracker_overhead is not None:
-        from dugmr.perception.bench import measure_tracker_overhead, table
+        from dugmr.speed.tracker_overhead import measure_tracker_overhead, table
 
         for b in args.tracker_overhead or [64]:
             row = measure_tracker_overhead(num_envs=b, torch_threads=args.torch_threads, world=args.world)

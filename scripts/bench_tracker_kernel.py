@@ -26,8 +26,8 @@ import torch
 def record(num_envs: int, steps: int, seed: int) -> dict[str, torch.Tensor]:
     """Scans [T, B, R], odometry [T, B, 5] and done flags [T, B] of a rollout with seeded random actions."""
     from dugmr import make_env
-    from dugmr.benchmarking.env_speed import BENCH_WORLD
-    from dugmr.perception.bench import _Actions
+    from dugmr.speed.env_speed import BENCH_WORLD
+    from dugmr.speed.tracker_overhead import _Actions
 
     env = make_env(num_envs=num_envs, seed=seed, config=dict(BENCH_WORLD))
     act = _Actions(env, seed)
@@ -71,7 +71,7 @@ def main() -> None:
     p.add_argument("--json", type=str, default=None)
     args = p.parse_args()
     torch.set_num_threads(1)
-    from dugmr.benchmarking.env_speed import machine
+    from dugmr.speed.env_speed import machine
 
     rec = record(args.batch, args.steps, args.seed)
     buf = np.zeros(int(args.flush_mb * 2**20) // 8)

@@ -1,4 +1,4 @@
-"""The tracker-overhead benchmark (dugmr.perception.bench) measures what it says: paired envs on identical
+"""The tracker-overhead benchmark (dugmr.speed.tracker_overhead) measures what it says: paired envs on identical
 trajectories, and an outputs-only stand-in with the tracker's exact output schema."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from torchrl.envs.utils import check_env_specs
 
 from dugmr import make_env
 from dugmr.perception import Tracker, TrackerCore
-from dugmr.perception.bench import _Actions, _OutputsOnly, _time_block, measure_tracker_overhead
+from dugmr.speed.tracker_overhead import _Actions, _OutputsOnly, _time_block, measure_tracker_overhead
 
 _ORIGINAL_STEP = TrackerCore.step
 

@@ -26,9 +26,9 @@ from torchrl.envs.transforms import Transform
 from dugmr import make_env
 from dugmr.config import ConfigError
 from dugmr.perception import Tracker, TrackerCore, kernels, overlap
-from dugmr.perception.bench import _Actions
 from dugmr.perception.config import tracker_config
 from dugmr.sim import kernels as sim_kernels
+from dugmr.speed.tracker_overhead import _Actions
 
 # Short episodes, so that the rollouts below cross resets (partial and full).
 _WORLD = {"max_steps": 25}

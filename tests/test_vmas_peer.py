@@ -6,7 +6,7 @@ import pytest
 
 pytest.importorskip("vmas")
 
-from dugmr.benchmarking import vmas_peer  # noqa: E402
+from dugmr.speed import vmas_peer  # noqa: E402
 
 
 def test_run_vmas_returns_positive_rates() -> None:

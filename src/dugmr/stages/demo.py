@@ -9,11 +9,11 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
-from dugmr.benchmarking import env_speed
 from dugmr.control.base import robot_config_of
 from dugmr.control.scripted import GoalSeekingController
 from dugmr.envs import make_env
 from dugmr.sim.render import write_gif
+from dugmr.speed import env_speed
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:

@@ -15,6 +15,10 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs import TransformedEnv
+
+from dugmr.envs import make_env
+from dugmr.perception import Tracker
 
 BENCH_WORLD: dict[str, Any] = {
     "world": {
@@ -41,21 +45,13 @@ def measure_dugmr(
 ) -> dict[str, Any]:
     """Time ``steps`` batched steps (``step_and_maybe_reset`` with random actions) after ``warmup``."""
     torch.set_num_threads(torch_threads)
-    from dugmr import make_env
-
     overrides: dict[str, Any] = {}
     if world == "bench":
         # The content of the VMAS peer scene: T corridors with 10 boxes (~48 segments) and 5 pedestrians.
         overrides = BENCH_WORLD
-    import dugmr.observations  # noqa: F401 - imported before the baseline RSS so it is not charged to the envs
-    import dugmr.perception  # noqa: F401
-
+    # observations and tracker came in with this module's imports: the baseline does not charge them to the envs
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if observation == "tracker":  # the simulator plus the tracker alone
-        from torchrl.envs import TransformedEnv
-
-        from dugmr.perception import Tracker
-
         env = TransformedEnv(make_env(num_envs=num_envs, seed=seed, config=overrides), Tracker())
     else:
         env = make_env(num_envs=num_envs, seed=seed, config=overrides, observation=observation)
@@ -101,7 +97,7 @@ def _obs_bytes(td: Any) -> int:
 
 
 def measure_vmas(num_envs: int, steps: int = 200, warmup: int = 20) -> dict[str, Any]:
-    from dugmr.benchmarking.vmas_peer import run_vmas
+    from dugmr.speed.vmas_peer import run_vmas  # imports vmas (optional, heavy): only this measurement loads it
 
     out = run_vmas(num_envs=num_envs, steps=steps, warmup=warmup)
     return {
@@ -117,7 +113,7 @@ def measure_vmas(num_envs: int, steps: int = 200, warmup: int = 20) -> dict[str,
 def run_isolated(kind: str, **kwargs: Any) -> dict[str, Any]:
     """Run one measurement in a subprocess and return its JSON result."""
     code = (
-        "import json,sys; from dugmr.benchmarking import env_speed as m; "
+        "import json,sys; from dugmr.speed import env_speed as m; "
         f"print('RESULT'+json.dumps(m.measure_{kind}(**json.loads(sys.argv[1]))))"
     )
     proc = subprocess.run([sys.executable, "-c", code, json.dumps(kwargs)], capture_output=True, text=True)

@@ -1,7 +1,7 @@
 """Cost of the tracker inside the env loop: ``TransformedEnv(make_env(B), Tracker())`` against the bare env.
 
 Random actions and ``step_and_maybe_reset`` (what TorchRL collectors call), as in
-:mod:`dugmr.benchmarking.env_speed`. Every env gets the same seed and the same action sequence (one seeded
+:mod:`dugmr.speed.env_speed`. Every env gets the same seed and the same action sequence (one seeded
 generator each), so all run identical episodes and block ``i`` of one does exactly the simulator work of
 block ``i`` of the others: a difference is the tracker alone, not a different number of resets. The envs are
 timed in alternating blocks so that load from other processes on a shared machine falls on all alike; an
@@ -15,7 +15,7 @@ them: the part of the overhead that is TorchRL and TensorDict handling a transfo
 kernel speed removes. The time spent inside :meth:`TrackerCore.step` on the main thread (the serial path:
 resets, and every step where the overlap is off) is also clocked directly.
 
-    from dugmr.perception.bench import measure_tracker_overhead
+    from dugmr.speed.tracker_overhead import measure_tracker_overhead
     print(measure_tracker_overhead(num_envs=64))
 """
 
@@ -28,8 +28,11 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs import TransformedEnv
 
+from dugmr.envs import make_env
 from dugmr.perception.transform import Tracker, TrackerCore
+from dugmr.speed.env_speed import BENCH_WORLD
 
 
 class _Actions:
@@ -124,11 +127,6 @@ def measure_tracker_overhead(
         the per-block lists, and the settings.
     """
     torch.set_num_threads(torch_threads)
-    from torchrl.envs import TransformedEnv
-
-    from dugmr import make_env
-    from dugmr.benchmarking.env_speed import BENCH_WORLD
-
     overrides: dict[str, Any] = dict(BENCH_WORLD) if world == "bench" else {}
 
     def env_with(transform: Any = None) -> Any:

@@ -9,8 +9,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from dugmr.benchmark import EpisodeMetrics, summarize, wilson_interval
-from dugmr.stages import report
+from dugmr.benchmark import EpisodeMetrics, report, summarize, wilson_interval
 
 
 def _td(xy, v=0.0, w=0.0, clearance=1.0, goal=None, peds=None, success=False, collision=False):

@@ -7,6 +7,7 @@ their transform classes.
 from __future__ import annotations
 
 from dugmr.observations.base import ObservationTransform
+from dugmr.observations.config import NAMES
 from dugmr.observations.ddgm import DDGM, DDGMFI
 from dugmr.observations.dugm import DUGM
 from dugmr.observations.lidar_history import LidarHistory
@@ -16,5 +17,7 @@ from dugmr.observations.ogm_v2 import OGMV2
 OBSERVATIONS: dict[str, type[ObservationTransform]] = {
     cls.name: cls for cls in (OGM, OGMV2, DDGM, DDGMFI, DUGM, LidarHistory)
 }
+if tuple(OBSERVATIONS) != NAMES:  # ObservationConfig validates names against NAMES: the two must agree
+    raise ImportError(f"observation transforms {tuple(OBSERVATIONS)} differ from observations.config.NAMES {NAMES}")
 
 __all__ = ["DDGM", "DDGMFI", "DUGM", "OBSERVATIONS", "OGM", "OGMV2", "LidarHistory", "ObservationTransform"]

@@ -11,6 +11,10 @@ from dataclasses import dataclass, field
 
 from dugmr.config import ConfigError, check_range
 
+#: the representations' names (``observation=<name>``), in the order of ``dugmr.observations.OBSERVATIONS``,
+#: which checks on import that its transforms carry exactly these names
+NAMES: tuple[str, ...] = ("ogm", "ogm_v2", "ddgm", "ddgm_fi", "dugm", "lidar_history")
+
 
 @dataclass
 class GridConfig:
@@ -93,7 +97,8 @@ class PredictionConfig:
 
 @dataclass
 class ObservationConfig:
-    """Shared settings of all representations; ``name`` picks the transform (see ``OBSERVATIONS``)."""
+    """Shared settings of all representations; ``name`` picks the transform (one of :data:`NAMES`, see
+    ``OBSERVATIONS``)."""
 
     name: str = "dugm"
     grid: GridConfig = field(default_factory=GridConfig)
@@ -106,10 +111,8 @@ class ObservationConfig:
         self.validate()
 
     def validate(self) -> None:
-        from dugmr.observations import OBSERVATIONS
-
-        if self.name not in OBSERVATIONS:
-            raise ConfigError(f"observation.name={self.name!r} must be one of {sorted(OBSERVATIONS)}")
+        if self.name not in NAMES:
+            raise ConfigError(f"observation.name={self.name!r} must be one of {sorted(NAMES)}")
         if not 1 <= self.history <= 64:
             raise ConfigError(f"observation.history={self.history} is outside the allowed range [1, 64]")
         if self.backend not in ("auto", "numba", "torch"):

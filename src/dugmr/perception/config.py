@@ -9,6 +9,7 @@ The noise values were tuned with ``scripts/eval_tracking.py`` until the normaliz
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -255,7 +256,5 @@ def tracker_config(data: TrackerConfig | Mapping[str, Any] | None = None, **over
     if isinstance(data, TrackerConfig):
         if not overrides:
             return data
-        import dataclasses
-
         data = dataclasses.asdict(data)
     return from_dict(TrackerConfig, {**dict(data or {}), **overrides})

@@ -36,6 +36,7 @@ from dugmr.sim import geometry, kernels
 from dugmr.sim.config import EnvConfig
 from dugmr.sim.pedestrians import ped_params, step_pedestrians
 from dugmr.sim.planner import Planner
+from dugmr.sim.render import render_state
 from dugmr.sim.robot import action_to_command, integrate, rate_limit
 from dugmr.sim.worlds import make_generator
 
@@ -443,6 +444,4 @@ class NavEnv(EnvBase):
         self, index: int = 0, size: int = 480, extent: float | None = None, robot_frame: bool = False
     ) -> np.ndarray:
         """RGB array [size, size, 3] of environment ``index`` (see :func:`dugmr.sim.render.render_state`)."""
-        from dugmr.sim.render import render_state
-
         return render_state(self._state, self._obs, index, self.cfg, size=size, extent=extent, robot_frame=robot_frame)

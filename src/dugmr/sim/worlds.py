@@ -37,6 +37,7 @@ import yaml
 from tensordict import TensorDict
 
 from dugmr.sim.config import EnvConfig, ProceduralWorldConfig
+from dugmr.sim.geometry import distance_to_circles, distance_to_segments
 
 # Cardinal directions of arm slots: +x, +y, -x, -y.
 _DIRS = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
@@ -604,8 +605,6 @@ class FileWorld:
 
     def _check_tasks(self) -> None:
         """Every start and goal is collision-free and no pedestrian starts on a task's start."""
-        from dugmr.sim.geometry import distance_to_circles, distance_to_segments
-
         sp = self.spec
         need = self.cfg.collision_distance
         for name, pts in (("start", sp.tasks[:, :2]), ("goal", sp.tasks[:, 3:5])):

@@ -49,6 +49,8 @@ from dugmr.benchmark import trajectories as traj_io
 from dugmr.benchmark.machine import machine_info
 from dugmr.benchmark.metrics import NEAR_PED_DISTANCE, EpisodeMetrics, summarize
 from dugmr.benchmark.trajectories import TrajectoryRecorder
+from dugmr.control.base import PolicyController
+from dugmr.control.factory import make_controller
 from dugmr.envs import make_env
 from dugmr.sim.planner import planned_path_length
 from dugmr.sim.robot import command_to_action
@@ -137,8 +139,6 @@ def controller_class(node: DictConfig) -> type:
 
 
 def _is_policy(cls: type) -> bool:
-    from dugmr.control.base import PolicyController
-
     return issubclass(cls, PolicyController)
 
 
@@ -188,8 +188,6 @@ def build_controller(cls: type, node: DictConfig, env: Any, observation: str) ->
     """The controller for ``env``: a learned one from its artifacts, else through the controller factory."""
     if _is_policy(cls):  # learned: the class loads its own artifacts (a policy: one checkpoint; DUGM-R: four)
         return cls.from_node(node, policy_checkpoint(node), env, observation)  # type: ignore[attr-defined]
-    from dugmr.control.factory import make_controller
-
     return make_controller(OmegaConf.create({k: v for k, v in resolved(node).items() if k != "label"}), env)
 
 

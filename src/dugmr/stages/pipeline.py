@@ -25,14 +25,15 @@ from typing import Any
 from hydra.utils import get_method
 from omegaconf import DictConfig, OmegaConf
 
+from dugmr.cli import CONF_DIR
+from dugmr.stages import evaluate
+
 # A stage is done when this file exists in run_dir (the collector, trainer and calibrator are resumable and
 # cheap to call again: they finish at once when their work is complete).
 FINAL_ARTIFACT = {"nominal": "nominal.pt", "recovery": "recovery.pt"}
 
 
 def _conf_dir() -> Path:
-    from dugmr.cli import CONF_DIR
-
     return Path(CONF_DIR)
 
 
@@ -93,8 +94,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     results: dict[str, Any] = {}
     for name in pl.order:
         if name == "evaluate":
-            from dugmr.stages import evaluate
-
             rows = {}
             for key, sub in evaluation_configs(cfg, run_dir):
                 summary_file = Path(str(sub.run_dir)) / str(sub.stage.summary_file)

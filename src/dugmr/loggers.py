@@ -112,7 +112,7 @@ class WandbLogger(CSVLogger):
         **_: Any,
     ) -> None:
         super().__init__(run_dir, config, flush_every)
-        import wandb
+        import wandb  # heavy: loaded only for logger=wandb
 
         if mode not in ("offline", "online", "disabled"):
             raise ValueError(f"logger.mode={mode!r}; expected offline, online or disabled")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import glob
 import json
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -430,9 +431,7 @@ def _rel(p: Path) -> str:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    import os
-
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # heavy: loaded only when a figure is drawn
 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.png")
@@ -444,7 +443,7 @@ def _save(fig: Any, path: Path) -> Path:
 
 def plot_outcomes(summaries: Sequence[tuple[Path, Mapping[str, Any]]], path: Path) -> Path | None:
     """Stacked outcome bars (success / collision / timeout) per method, one panel per crowd density."""
-    import matplotlib
+    import matplotlib  # heavy: loaded only when a figure is drawn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -480,7 +479,7 @@ def plot_trajectories(
     """One panel per task: the world, every method's robot path in its own colour (x: collision) and the
     pedestrians' paths (grey dots, from the first run; every run replays the same pedestrians only until the
     robots diverge) from the runs' ``trajectories.npz``."""
-    import matplotlib
+    import matplotlib  # heavy: loaded only when a figure is drawn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -46,7 +46,7 @@ def greedy(cost: torch.Tensor) -> torch.Tensor:
 
 def hungarian(cost: torch.Tensor) -> torch.Tensor:
     """Minimum-cost assignment [B, M] among gated pairs (scipy, one environment at a time)."""
-    from scipy.optimize import linear_sum_assignment
+    from scipy.optimize import linear_sum_assignment  # scipy: an optional (dev) dependency, needed only here
 
     b, m, k = cost.shape
     assign = torch.full((b, m), -1, dtype=torch.int64)

@@ -208,7 +208,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 def plot_figures(run_dir: Path, score, label, weight, ttc, dt: float, out: dict[str, Any]) -> None:
     """ROC and PR curves (weighted) with the chosen point; score against time to collision."""
-    import matplotlib
+    import matplotlib  # heavy: loaded only when a figure is drawn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

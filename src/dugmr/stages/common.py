@@ -343,7 +343,7 @@ def ppo_epochs(
 
 def plot_curves(rows: Sequence[Mapping[str, Any]], path: str | Path, title: str = "") -> Path | None:
     """Learning curve PNG from logged rows: train SR/CR and return, eval SR/CR/TR, against frames."""
-    import matplotlib
+    import matplotlib  # heavy: loaded only when a figure is drawn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -270,7 +270,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
 
 
 def plot_history(history: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
+    import matplotlib  # heavy: loaded only when a figure is drawn
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -184,7 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=10007, help="procedural: the task set's seed (the validation set)")
     ap.add_argument("--max-steps", type=int, default=None, help="default: the benchmark's (600 / 2000)")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--out", default=str(ROOT / "docs" / "figures" / "recovery_case.png"))
+    ap.add_argument(  # runs/ by default: the committed figure is regenerated only when asked
+        "--out", default=str(ROOT / "runs" / "figures" / "recovery_case.png"), help="docs/figures/... updates the docs"
+    )
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     import matplotlib

@@ -13,6 +13,7 @@ from torchrl.envs.utils import check_env_specs
 from dugmr import make_env
 from dugmr.perception import Tracker, TrackerCore
 from dugmr.perception import kernels as perception_kernels
+from dugmr.perception.synthetic import odom_of, scan_of
 from dugmr.perception.tracking import OUTPUT_KEYS
 
 M = 16
@@ -159,11 +160,35 @@ def test_numba_kernel_equals_torch_reference(inputs):
         torch.testing.assert_close(ca["centre"][rows], cb["centre"][rows])
 
 
-def test_hungarian_reference_backend_runs(inputs):
-    core = TrackerCore({"association": {"method": "hungarian"}})
-    assert not core.use_numba
-    for scan, odom in inputs[:10]:
-        core.step(scan, odom)
+def test_hungarian_backend_tracks_known_pedestrians():
+    # Independent truth: two pedestrians on known straight lines in a hand-made scene (the robot still at the
+    # origin, so the robot frame is the world frame). Their gates never overlap (3 m apart, gate_max_dist 1 m),
+    # where the Hungarian optimum and greedy assignment coincide: the same torch pipeline with greedy must give
+    # the same outputs bit for bit, and the tracks must sit on the pedestrians with their velocity.
+    hung = TrackerCore({"association": {"method": "hungarian"}})
+    greedy = TrackerCore({"backend": "torch"})
+    assert not hung.use_numba and not greedy.use_numba
+    gen = torch.Generator().manual_seed(3)
+    pose, vel = (0.0, 0.0, 0.0), (0.0, 0.4)
+    for t in range(60):
+        tt = t * 0.1
+        peds = [(3.0, -1.5 + vel[1] * tt), (3.0, 1.5 + vel[1] * tt)]
+        scan = scan_of(pose, circles=[(*p, 0.24) for p in peds], noise_std=0.01, generator=gen)
+        h, g = hung.step(scan, odom_of(pose)), greedy.step(scan, odom_of(pose))
+        for k in OUTPUT_KEYS:
+            assert torch.equal(h[k], g[k]), (t, k)
+        if t < 15:
+            continue
+        mean, ok = h["mean"].reshape(-1, h["mean"].shape[-1]), h["valid"].reshape(-1)
+        assert int(ok.sum()) == 2, t
+        ids = set()
+        for p in peds:
+            d = torch.linalg.vector_norm(mean[:, :2] - torch.tensor(p), dim=-1).masked_fill(~ok, float("inf"))
+            j = int(d.argmin())
+            assert float(d[j]) < 0.1, (t, p, float(d[j]))  # on the pedestrian (m)
+            torch.testing.assert_close(mean[j, 2:4], torch.tensor(vel), atol=0.15, rtol=0)  # its velocity (m/s)
+            ids.add(int(h["id"].reshape(-1)[j]))
+        assert len(ids) == 2
 
 
 def test_in_a_replay_buffer_and_standalone(inputs):

@@ -6,7 +6,9 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
+from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
 from dugmr import make_env
@@ -29,9 +31,32 @@ def test_yaml_equals_dataclass_defaults():
     assert on_disk == _lists(dataclasses.asdict(TrackerConfig()))
 
 
-def test_every_perception_yaml_builds_a_tracker():
-    for path in CONF.glob("*.yaml"):
-        Tracker(yaml.safe_load(path.read_text()))
+def _merged(base, over):
+    return {k: _merged(v, over.get(k, {})) if isinstance(v, dict) else over.get(k, v) for k, v in base.items()}
+
+
+@pytest.mark.parametrize("path", sorted(CONF.glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_perception_yaml_builds_a_tracker(path):
+    # The truth is the file itself: the built tracker (and its core) carries every value the YAML sets, the
+    # defaults elsewhere, and its outputs have the shapes those values ask for.
+    # The file as it is, and with two values moved off it (tracker.yaml equals the defaults, so the second
+    # build is what shows that the values come from the mapping).
+    data = yaml.safe_load(path.read_text())
+    moved = {**data, "max_tracks": 7, "kalman": {**data.get("kalman", {}), "accel_std": 1.1}}
+    for d in (data, moved):
+        tracker = Tracker(d)
+        expected = _merged(_lists(dataclasses.asdict(TrackerConfig())), d)
+        assert _lists(dataclasses.asdict(tracker.cfg)) == expected
+        assert tracker.core.cfg == tracker.cfg
+        n = d.get("num_beams", TrackerConfig().num_beams)
+        td = tracker(TensorDict({"scan": torch.full((2, n), 3.0), "odom": torch.zeros(2, 5)}, batch_size=[2]))
+        m = d.get("max_tracks", TrackerConfig().max_tracks)
+        assert td["tracks", "mean"].shape == (2, m, 4) and td["tracks", "valid"].shape == (2, m)
+    assert tracker.cfg.max_tracks == 7 and tracker.cfg.kalman.accel_std == 1.1
+
+
+def test_there_is_a_perception_yaml():
+    assert sorted(p.name for p in CONF.glob("*.yaml")), CONF
 
 
 def test_unknown_field_is_named():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import Compose, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 import dugmr
@@ -242,11 +242,41 @@ def test_transform_in_env_passes_check_env_specs(name):
     assert ("next", "observation", "scalars") in td.keys(True)
 
 
-@pytest.mark.parametrize("name", ["ogm", "lidar_history"])
-def test_transform_composed_with_another(name):
-    base = dugmr.make_env(num_envs=2, seed=0)
-    env = TransformedEnv(base, Compose(OBSERVATIONS[name](ObservationConfig(name=name), EnvConfig())))
+def _fixed_policy(td: TensorDict) -> TensorDict:
+    return td.set("action", torch.tensor([[0.5, 0.3], [-0.2, -0.8]]).expand(*td.batch_size, 2).clone())
+
+
+def _rollout_with(*transforms):
+    base = dugmr.make_env(num_envs=2, seed=0, max_steps=100000)
+    env = TransformedEnv(base, Compose(*transforms)) if transforms else base
     check_env_specs(env)
+    env.set_seed(0)  # check_env_specs stepped the env: the rollouts start from the same seed
+    return env.rollout(6, policy=_fixed_policy, break_when_any_done=False)
+
+
+def test_transforms_composed_with_others():
+    # Two observation transforms (OGM and LiDAR history, different array keys, the same scalars) and a TorchRL
+    # StepCounter in one Compose. The truth is each transform alone on the same env, seed and actions, and the
+    # bare env for the keys none of them writes.
+    cfg = EnvConfig()
+    both = _rollout_with(
+        OBSERVATIONS["ogm"](ObservationConfig(name="ogm"), cfg),
+        StepCounter(),
+        LidarHistory(ObservationConfig(name="lidar_history"), cfg),
+    )
+    ogm = _rollout_with(OBSERVATIONS["ogm"](ObservationConfig(name="ogm"), cfg))
+    hist = _rollout_with(LidarHistory(ObservationConfig(name="lidar_history"), cfg))
+    bare = _rollout_with()
+    for nxt in ((), ("next",)):
+        assert torch.equal(both[(*nxt, "observation", "grid")], ogm[(*nxt, "observation", "grid")])
+        assert torch.equal(both[(*nxt, "observation", "history")], hist[(*nxt, "observation", "history")])
+        assert torch.equal(both[(*nxt, "observation", "scalars")], ogm[(*nxt, "observation", "scalars")])
+        assert torch.equal(both[(*nxt, "observation", "scalars")], hist[(*nxt, "observation", "scalars")])
+        for key in ("scan", "odom", "local_goal", "prev_command"):
+            assert torch.equal(both[(*nxt, key)], bare[(*nxt, key)]), key  # untouched
+    assert torch.equal(both["next", "reward"], bare["next", "reward"])
+    assert both["next", "step_count"][:, :, 0].tolist() == [[1, 2, 3, 4, 5, 6]] * 2  # StepCounter did its part
+    assert ("observation", "history") not in ogm.keys(True) and ("observation", "grid") not in hist.keys(True)
 
 
 def test_wrong_scan_length_is_a_clear_error():

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -39,15 +41,35 @@ def test_demo_stage_writes_gif_and_table(tmp_path):
     assert (tmp_path / "config.yaml").is_file()
 
 
+def _cli(tmp_path, *overrides, env=None):
+    cmd = [sys.executable, "-m", "dugmr.cli", f"run_dir={tmp_path}", *overrides, f"hydra.run.dir={tmp_path}/hydra"]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=300)
+
+
 def test_unknown_stage_field_fails_loudly(tmp_path):
-    cmd = [
-        sys.executable,
-        "-m",
-        "dugmr.cli",
-        f"run_dir={tmp_path}",
-        "env.robot.radius=-1",
-        f"hydra.run.dir={tmp_path}/hydra",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    # A misspelt field of the stage node (total_frames): Hydra's struct config refuses it before the stage runs.
+    proc = _cli(tmp_path, "stage=nominal", "stage.total_frame=5")
+    assert proc.returncode != 0
+    assert "stage.total_frame" in proc.stderr
+    assert not (tmp_path / "checkpoints").exists()  # nothing trained
+
+
+@pytest.mark.xfail(strict=True, reason="stage nodes are not validated yet (architecture issue, part 5)")
+def test_added_unknown_stage_field_fails_loudly(tmp_path):
+    # Added with Hydra's "+" the unknown field gets past Hydra; only the stage could refuse it, and none does.
+    proc = _cli(
+        tmp_path,
+        "+stage.not_a_field=5",
+        "stage.max_steps=15",
+        "stage.bench_batches=[2]",
+        "stage.bench_steps=5",
+        env={**os.environ, "WANDB_MODE": "disabled"},
+    )
+    assert proc.returncode != 0
+    assert "not_a_field" in proc.stderr
+
+
+def test_env_out_of_range_fails_loudly(tmp_path):
+    proc = _cli(tmp_path, "env.robot.radius=-1")
     assert proc.returncode != 0
     assert "robot.radius" in proc.stderr

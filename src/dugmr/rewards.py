@@ -141,7 +141,7 @@ def recovery_risk(score_before: torch.Tensor, score_after: torch.Tensor, cfg: Re
 def recovery_terminal(
     success: torch.Tensor, collided: torch.Tensor, timed_out: torch.Tensor, cfg: RecoveryRewardConfig
 ) -> dict[str, torch.Tensor]:
-    """Eq. recovery-terminal-rewards: ``+8`` final success, ``-12`` final collision, ``-4`` final timeout."""
+    """Eq. recovery-terminal-reward: ``+8`` final success, ``-12`` final collision, ``-4`` final timeout."""
     return {
         "goal": cfg.goal * success.float(),
         "collision": cfg.collision * collided.float(),

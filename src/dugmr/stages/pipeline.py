@@ -107,8 +107,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                     for k in (
                         "method",
                         "episodes",
+                        "seeds",
                         "success_rate",
+                        "success_rate_ci95",
                         "collision_rate",
+                        "collision_rate_ci95",
                         "timeout_rate",
                         "mean_success_speed",
                         "mean_recovery_activations",

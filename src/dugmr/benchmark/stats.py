@@ -119,6 +119,10 @@ def paired_sign_flip(diffs: Sequence[float], draws: int = PERMUTATION_DRAWS, see
     return (k + 1) / (draws + 1)
 
 
+def _sig(p: float) -> float:
+    return float(f"{p:.6g}")
+
+
 def _key(r: Record) -> tuple[Any, Any]:
     return (r["task"], r.get("eval_seed"))
 
@@ -163,6 +167,6 @@ def paired_comparison(a: Sequence[Record], b: Sequence[Record], outcome: str = "
         "difference_ci95": cluster_bootstrap_ci(pair_records, lambda r: r["d"]),
         "only_a": only_a if binary else None,
         "only_b": only_b if binary else None,
-        "mcnemar_p": round(mcnemar_exact(only_a, only_b), 6) if binary else None,
-        "sign_flip_p": round(paired_sign_flip(diffs), 6),
+        "mcnemar_p": _sig(mcnemar_exact(only_a, only_b)) if binary else None,  # significant digits: p can be tiny
+        "sign_flip_p": _sig(paired_sign_flip(diffs)),
     }

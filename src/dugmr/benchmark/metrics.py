@@ -9,7 +9,8 @@ velocity (odometry ``v``, the paper's speed), minimum surface clearance (robot s
 furnishing or pedestrian), and recovery activations / steps when the controller exposes its switch state;
 also the straight-line start-goal distance and path efficiency, time to goal, time near pedestrians (a
 pedestrian surface within ``near_ped_distance`` of the robot centre), mean absolute jerk of the executed
-``v`` and ``w``, and the fraction of steps in recovery. Rates get 95 % Wilson score intervals.
+``v`` and ``w``, and the fraction of steps in recovery. Rates get 95 % intervals: the Wilson score interval
+with one episode per task, else the task-cluster bootstrap (stats.py).
 Definitions: docs/metrics.md.
 """
 

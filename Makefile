@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 # The main job: the whole DUGM-R chain (nominal PPO -> RVF data -> RVF -> thresholds -> recovery PPO ->
-# evaluation) on experiment=quick, about 15 minutes on 2 cores, in runs/pipeline/<date>/.
+# evaluation) on experiment=quick, 8-18 minutes on 2 cores (CPU-dependent), in runs/pipeline/<date>/.
 demo: $(STAMP)
 	WANDB_MODE=offline $(BIN)/dugmr pipeline=dugm_r experiment=quick
 

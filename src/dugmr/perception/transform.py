@@ -68,6 +68,19 @@ class TrackerCore:
         raw = self._raw_clusters
         return kernels.clusters_dict(raw) if isinstance(raw, tuple) else raw
 
+    def kernel_inputs(self) -> tuple[tuple, Any, Any]:
+        """The numba kernel's inputs: numpy views of the state (made on first use, made again after the
+        state is replaced), and the float and int parameter arrays. The state must exist."""
+        if self._arrays is None:
+            assert self.state is not None, "no tracker state yet"
+            self._arrays = kernels.views(self.state, self.model)
+        return self._arrays, self._fp, self._ip
+
+    def record_clusters(self, raw: tuple[Any, Any]) -> None:
+        """Set the clusters of the last scan, as the kernel returns them (for :attr:`last_clusters`), where
+        a step ran outside :meth:`step` (the optional overlap, :mod:`dugmr.perception.overlap`)."""
+        self._raw_clusters = raw
+
     @property
     def state(self) -> TrackState | None:
         """The tracker state (None before the first scan)."""
@@ -197,15 +210,17 @@ class Tracker(Transform):
         super().__init__(in_keys=[scan_key, odom_key], out_keys=[(out_key, k) for k in OUTPUT_KEYS])
         self.scan_key, self.odom_key, self.out_key = scan_key, odom_key, out_key
         self.core = TrackerCore(self.cfg)
-        self._overlap: Any = None  # a TrackerOverlap fed by the simulator's step (see _attach_overlap)
-        self.overlap_status = "not attached yet (first reset)"
+        # The step hook: an object whose collect(scan) returns this step's outputs for ``scan`` when they were
+        # computed already (during the simulator's step), else None. Set at the first full reset by the
+        # optional overlap (TrackerConfig.overlap, dugmr.perception.overlap); None otherwise.
+        self.step_hook: Any = None
+        self.overlap_status = "off: TrackerConfig.overlap is False" if not self.cfg.overlap else "not attached yet"
 
     # --- TorchRL hooks ------------------------------------------------------------------------------
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         scan = next_tensordict.get(self.scan_key)
-        # The simulator's step may have tracked this very scan already, on a second core.
-        out = None if self._overlap is None else self._overlap.collect(scan)
+        out = None if self.step_hook is None else self.step_hook.collect(scan)
         if out is None:
             out = self.core.step(scan, next_tensordict.get(self.odom_key))
         return self._write(next_tensordict, out)
@@ -223,7 +238,7 @@ class Tracker(Transform):
             mask = mask.reshape(-1).to(torch.bool)
         self.core.reset(mask, batch=b)
         out = self.core.step(scan, odom, active=mask)
-        if self._overlap is None and mask is None:
+        if self.cfg.overlap and self.step_hook is None and mask is None:
             self._attach_overlap(b)
         return self._write(tensordict_reset, out)
 
@@ -249,37 +264,11 @@ class Tracker(Transform):
     # --- helpers ------------------------------------------------------------------------------------
 
     def _attach_overlap(self, batch: int) -> None:
-        """Let the simulator's step run this tracker on a second core (``TrackerConfig.overlap``), where the
-        tracker reads the simulator's own scan and odometry. ``overlap_status`` says what was decided."""
-        from dugmr.perception import overlap
+        """Let the simulator's step run this tracker on a second core (``TrackerConfig.overlap``, off by
+        default); ``overlap_status`` says what was decided. The overlap imports nothing from this module."""
+        from dugmr.perception.overlap import attach
 
-        reason = overlap.usable(self.core, batch)
-        if reason is not None:  # before self.parent, which TorchRL rebuilds at every access
-            self.overlap_status = f"off: {reason}"
-            return
-        parent = self.parent
-        base = getattr(parent, "base_env", parent)
-        if (self.scan_key, self.odom_key) != ("scan", "odom"):
-            reason = "the tracker reads other keys than the simulator's scan and odom"
-        if reason is None and not hasattr(base, "attach_scan_consumer"):
-            reason = f"the base env ({type(base).__name__}) cannot feed scans while it casts them"
-        if reason is None and getattr(base, "_scan_consumer", None) is not None:
-            reason = "the base env feeds another consumer already"
-        if reason is None and parent is not base:
-            before = getattr(parent, "transform", None)
-            for t in getattr(before, "transforms", [before] if before is not None else []):
-                written = {k if isinstance(k, str) else k[0] for k in (t.out_keys or [])}
-                if written & {"scan", "odom"}:
-                    reason = f"{type(t).__name__} before the tracker rewrites the scan or the odometry"
-        if reason is None and base is not None:
-            ov = overlap.TrackerOverlap(self.core, batch)
-            if base.attach_scan_consumer(ov):
-                self._overlap = ov
-                self.overlap_status = "on: the simulator's step tracks each scan row on a helper thread"
-                return
-            ov.close()
-            reason = "the base env's configuration cannot feed scans while it casts them"
-        self.overlap_status = f"off: {reason}"
+        self.step_hook, self.overlap_status = attach(self.core, batch, self.parent, (self.scan_key, self.odom_key))
 
     def _check_parent(self, observation_spec: Composite) -> None:
         """Fail at construction, not mid-rollout, when the env's scan or dt disagree with the config."""

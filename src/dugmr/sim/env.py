@@ -23,7 +23,8 @@ the observation transforms never touch it).
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -47,6 +48,20 @@ _EXPORTED = frozenset(
 )
 NO_TASK = -1  # task_id value: "draw one" in a reset request; "no task" (procedural) in truth/task_id
 _OBS_KEYS = ("scan", "odom", "local_goal", "final_goal", "prev_command", "clearance")
+
+
+class ScanHook(Protocol):
+    """Something that takes part in each step's scan (:meth:`NavEnv.set_scan_hook`), e.g. the optional
+    overlapped tracker (:class:`dugmr.perception.overlap.TrackerOverlap`)."""
+
+    def cast(self, pose: np.ndarray, publish: Callable[[np.ndarray, np.ndarray, int], None]) -> torch.Tensor | None:
+        """Called in a step in place of the ray casting, with the robot poses ``pose`` [B, 3] (float32, x, y,
+        yaw). ``publish(out, progress, slot)`` casts and noises every environment's scan into ``out``
+        (C-contiguous float32 [B, R]), storing ``b + 1`` into ``progress[slot]`` (int64, an atomic store)
+        once row ``b`` is final, so that another thread can start on it. Return the scan tensor (it becomes
+        the step's ``scan``) after calling ``publish`` once, or None without calling it (the env then casts
+        as usual: the same scan). An error raised by ``publish`` must propagate."""
+        ...
 
 
 class NavEnv(EnvBase):
@@ -87,7 +102,7 @@ class NavEnv(EnvBase):
         )
         self._state: dict[str, torch.Tensor] = {}
         self._obs: dict[str, torch.Tensor] = {}
-        self._scan_consumer: Any = None  # see attach_scan_consumer
+        self._scan_hook: ScanHook | None = None  # see set_scan_hook
         self._make_spec()
         self._set_seed(seed)
 
@@ -274,17 +289,8 @@ class NavEnv(EnvBase):
         s["success"], s["collision"], s["timeout"] = out["flags"].unbind(0)
         for name, term in zip(rewards.NOMINAL_TERMS, out["terms"].unbind(0), strict=True):
             s["r_" + name] = term
-        consumer = self._scan_consumer
-        if consumer is None:
-            self._observe(None)
-            return self._output(reset=False)
-        scan = None
-        try:  # the consumer works on the scan rows while they are cast; end() completes (or cancels) it
-            self._observe(None, consumer=consumer)
-            scan = self._obs["scan"]
-            return self._output(reset=False)
-        finally:
-            consumer.end(scan)
+        self._observe(None, hook=self._scan_hook)
+        return self._output(reset=False)
 
     # --- sensing ------------------------------------------------------------------------------------
 
@@ -300,34 +306,25 @@ class NavEnv(EnvBase):
             d = torch.minimum(d, dp.amin(dim=-1))
         return d - self.cfg.robot.radius
 
-    def attach_scan_consumer(self, consumer: Any) -> bool:
-        """Hand every step's scan to ``consumer`` row by row, while it is cast (None detaches).
+    @property
+    def scan_hook(self) -> ScanHook | None:
+        """The object that casts each step's scan with the simulator (None: none; see :meth:`set_scan_hook`)."""
+        return self._scan_hook
 
-        ``consumer`` has ``batch``, ``num_beams``, ``scan`` (a float32 numpy array [B, R] that receives the
-        scan, fresh after each ``begin()``: it becomes the step's scan tensor), ``pose`` (float32 [B, 3],
-        the poses of the scan), ``ctl`` and ``progress_slot`` (``ctl[progress_slot]``, int64, counts the
-        finished rows), ``begin() -> bool`` (called before the ray casting of a step; False skips the
-        consumer for that step) and ``end(scan)`` (called at the end of the step with the scan tensor
-        returned, or None if the step failed): see :class:`dugmr.perception.overlap.TrackerOverlap`.
-        Only steps publish (resets cast as usual), and only on the numba path with float32 scans.
+    def set_scan_hook(self, hook: ScanHook | None) -> bool:
+        """Let ``hook`` take part in every step's scan (None removes it): see :class:`ScanHook`.
+
+        Only steps call it (resets cast as usual), and only on the numba path with float32 CPU tensors.
 
         Returns:
-            Whether it is attached (False when this env's configuration cannot feed one).
+            Whether it is set (False, and no hook, when this env's configuration cannot feed one).
         """
-        if consumer is None:
-            self._scan_consumer = None
-            return True
-        ok = (  # (whether overlapping pays, e.g. with kernels split over threads, is the consumer's decision)
-            self._use_numba
-            and consumer.batch == self.num_envs
-            and consumer.num_beams == self.cfg.lidar.num_beams
-            and self._beam_rel.device.type == "cpu"
-        )
-        self._scan_consumer = consumer if ok else None
+        ok = hook is None or (self._use_numba and self._beam_rel.device.type == "cpu")
+        self._scan_hook = hook if ok else None
         return ok
 
-    def _scan(self, idx: torch.Tensor | None, consumer: Any = None) -> torch.Tensor:
-        """Noisy LiDAR scan for the environments ``idx`` (all when None), through ``consumer`` if given."""
+    def _scan(self, idx: torch.Tensor | None, hook: ScanHook | None = None) -> torch.Tensor:
+        """Noisy LiDAR scan for the environments ``idx`` (all when None), cast through ``hook`` if given."""
         s, lid = self._state, self.cfg.lidar
 
         def sel(t: torch.Tensor) -> torch.Tensor:
@@ -337,17 +334,27 @@ class NavEnv(EnvBase):
         ped_circles = torch.cat([sel(s["ped_pos"]), sel(s["ped_radius"])[..., None]], dim=-1)
         circles = torch.cat([sel(s["circles"]), ped_circles], dim=1)
         circ_mask = torch.cat([sel(s["circ_mask"]), sel(s["ped_mask"])], dim=1)
-        if consumer is not None and idx is None and pose.dtype == torch.float32 and consumer.begin():
-            # The random draws come first here (the ray casting draws none, so the streams are the same).
-            noise = torch.randn(self.num_envs, lid.num_beams, generator=self._rng)
-            uniform = torch.rand(self.num_envs, lid.num_beams, generator=self._rng)
-            np.copyto(consumer.pose, pose.numpy())
-            kernels.scan_publish(
-                pose[:, :2], pose[:, 2], s["segments"], s["seg_mask"], circles, circ_mask, lid.range_max,
-                noise, uniform, s["noise_std"], s["dropout"], lid.range_min,
-                consumer.scan, consumer.ctl, consumer.progress_slot,
-            )
-            return torch.from_numpy(consumer.scan)  # a fresh array at every begin()
+        if hook is not None and idx is None and self._use_numba and pose.dtype == torch.float32:
+            published: list[bool] = []
+            b, r = self.num_envs, lid.num_beams
+
+            def publish(out: np.ndarray, progress: np.ndarray, slot: int) -> None:
+                if published or out.shape != (b, r) or out.dtype != np.float32 or not out.flags.c_contiguous:
+                    raise ValueError(f"publish(out, ...) takes a C-contiguous float32 [{b}, {r}] array, once")
+                published.append(True)
+                # The random draws come first here (the ray casting draws none, so the streams are the same).
+                noise = torch.randn(b, r, generator=self._rng)
+                uniform = torch.rand(b, r, generator=self._rng)
+                kernels.scan_publish(
+                    pose[:, :2], pose[:, 2], s["segments"], s["seg_mask"], circles, circ_mask, lid.range_max,
+                    noise, uniform, s["noise_std"], s["dropout"], lid.range_min, out, progress, slot,
+                )
+
+            scan = hook.cast(pose.numpy(), publish)
+            if (scan is None) == bool(published):
+                raise RuntimeError("a scan hook must return the scan if and only if it called publish")
+            if scan is not None:
+                return scan
         ranges = geometry.raycast(
             pose[:, :2],
             pose[:, 2],
@@ -370,10 +377,10 @@ class NavEnv(EnvBase):
         invalid = drop | ~torch.isfinite(ranges) | (noisy < lid.range_min) | (noisy > lid.range_max)
         return torch.where(invalid, torch.full_like(noisy, float("inf")), noisy)
 
-    def _observe(self, idx: torch.Tensor | None, consumer: Any = None) -> None:
+    def _observe(self, idx: torch.Tensor | None, hook: ScanHook | None = None) -> None:
         """Refresh the cached observation of environments ``idx`` (all when None) from the state."""
         s = self._state
-        scan = self._scan(idx, consumer)
+        scan = self._scan(idx, hook)
 
         def sel(t: torch.Tensor) -> torch.Tensor:
             return t if idx is None else t[idx]

@@ -1,24 +1,9 @@
-"""Tracking each environment's scan on a second core while the simulator ray-casts the next ones.
+"""``TrackerOverlap``: the helper thread, and the one object that both the simulator and the Tracker call.
 
-With serial kernels (numba's default ``workqueue`` layer, see :mod:`dugmr._numba`) a batched step runs on
-one core: pedestrians, robot, ray casting, then the tracker. :class:`TrackerOverlap` moves the tracker
-onto a helper thread and into the same step: the simulator ray-casts and noises environment ``b``, stores
-``b + 1`` into a progress counter (:func:`dugmr.sim.kernels.scan_publish`), and goes on with ``b + 1``
-while the helper runs :func:`~dugmr.perception.kernels._step_env` on ``b``. When the ray casting is done
-the main thread claims the environments the helper has not reached (each one is claimed once, through an
-atomic counter), then waits for the helper's last one. Environments are independent, so the state and the
-outputs are the serial kernel's, bit for bit, whichever thread ran each environment (tested).
-
-The helper is a daemon thread inside one ``nogil`` numba function for the life of the object: it never
-takes the GIL. Between steps it naps on futex timeouts until shortly before the next step is due (from the
-shortest recent step period) and then spins, so the main thread opens a step with a few atomic stores and
-no wake-up. If the helper is not scheduled (another process holds the second core) the main thread tracks
-the environments it has not reached; if it keeps holding the joins up, the overlap backs off to the serial
-tracker for a while (:meth:`TrackerOverlap._contention`; what counts as a late join is the injectable
-:attr:`TrackerOverlap.is_late`, so that tests neither depend on nor are disturbed by the machine's load).
-
-:class:`~dugmr.perception.transform.Tracker` attaches one to a :class:`~dugmr.sim.env.NavEnv` that reads
-its scan directly (``TrackerConfig.overlap``); nothing else needs to know about it.
+It is the simulator's scan hook (:meth:`cast`, see :meth:`dugmr.sim.env.NavEnv.set_scan_hook`) and the
+Tracker's step hook (:meth:`collect`, see :attr:`dugmr.perception.transform.Tracker.step_hook`); the rest of
+this module is the helper thread's life (start, restart on a new state or after a fork, stop) and the
+contention back-off.
 """
 
 from __future__ import annotations
@@ -28,21 +13,22 @@ import threading
 import time
 import weakref
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
 
 from dugmr._numba import parallel_chunks
 from dugmr.perception import kernels
-from dugmr.perception.kernels import _CANCEL, _CTL_SIZE, _PROGRESS
-from dugmr.perception.kernels import OVERLAP_AVAILABLE as AVAILABLE
+from dugmr.perception.overlap.kernels import _CANCEL, _CTL_SIZE, _PROGRESS, AVAILABLE
+from dugmr.perception.overlap.syscalls import set_timer_slack
 
-if TYPE_CHECKING:
-    from dugmr.perception.transform import TrackerCore
+if AVAILABLE:
+    from dugmr.perception.overlap.kernels import _cancel, _drain, _helper_loop, _post, _stop, _wait_done
 
 # Contention back-off (TrackerOverlap._contention): a join that waits longer than this for the helper is late.
 _LATE_S, _BACKOFF_MIN, _BACKOFF_MAX = 300e-6, 64, 4096
+_TIMER_SLACK_NS = 1000  # the helper thread's timer slack: 1 us instead of the default 50 us
 
 
 def late_by_the_clock(waited: float) -> bool:
@@ -50,12 +36,9 @@ def late_by_the_clock(waited: float) -> bool:
     return waited > _LATE_S
 
 
-if AVAILABLE:
-    from dugmr.perception.kernels import _cancel, _drain, _helper_loop, _post, _stop, _wait_done
-
-
-def usable(core: TrackerCore, batch: int) -> str | None:
-    """Why ``core`` cannot overlap with the simulator at this batch size (None when it can)."""
+def usable(core: Any, batch: int) -> str | None:
+    """Why ``core`` (a :class:`~dugmr.perception.transform.TrackerCore`) cannot overlap with the simulator at
+    this batch size (None when it can)."""
     if not AVAILABLE:
         return "needs numba and Linux x86-64 (futex)"
     if not core.use_numba:
@@ -82,16 +65,18 @@ def usable(core: TrackerCore, batch: int) -> str | None:
 
 
 class TrackerOverlap:
-    """A helper thread that steps ``core`` (a :class:`~dugmr.perception.transform.TrackerCore`) on the
-    scan rows that the simulator publishes.
+    """A helper thread that steps ``core`` on the scan rows while the simulator casts them.
 
-    The simulator side (:meth:`dugmr.sim.env.NavEnv.attach_scan_consumer`) calls :meth:`begin` just before
-    its ray casting, writes the poses into :attr:`pose`, ray-casts into :attr:`scan` through :attr:`ctl`,
-    and calls :meth:`end` with the scan tensor it returns (in a ``finally``: a step that raised cancels the
-    rows it did not publish). The tracker then takes the result with :meth:`collect`.
+    In a step, :meth:`cast` (the simulator's scan hook) opens the step, lets the simulator ray-cast and
+    noise environment after environment (its ``publish``), tracks on the main thread the environments the
+    helper has not claimed, and waits for the helper's last one; so no tracker work is left outstanding
+    when the simulator's step returns. :meth:`collect` (the Tracker's step hook) then hands over the outputs
+    of the step that produced the scan it is given. Environments are independent and both threads run the
+    serial kernel's per-environment function, so the outputs are the serial tracker's, bit for bit.
 
     Args:
-        core: the tracker (its state is created for ``batch`` environments if it is missing).
+        core: the tracker (a :class:`~dugmr.perception.transform.TrackerCore`; its state is created for
+            ``batch`` environments if it is missing). Used through its public members only.
         batch: B.
         is_late: the contention signal of the back-off (:meth:`_contention`; the attribute :attr:`is_late`):
             called once per closed step with the seconds the join waited for the helper (``time.perf_counter``),
@@ -99,7 +84,7 @@ class TrackerOverlap:
             pin it (``lambda waited: False``: never backs off, whatever the machine's load) or script it.
     """
 
-    def __init__(self, core: TrackerCore, batch: int, is_late: Callable[[float], bool] = late_by_the_clock):
+    def __init__(self, core: Any, batch: int, is_late: Callable[[float], bool] = late_by_the_clock):
         reason = usable(core, batch)
         if reason is not None:
             raise RuntimeError(f"tracker overlap unavailable: {reason}")
@@ -108,16 +93,12 @@ class TrackerOverlap:
         self.core = core
         self.batch = batch
         cfg = core.cfg
-        kmax, r = cfg.max_clusters, cfg.num_beams
-        self.num_beams = r
-        self.progress_slot = _PROGRESS  # the simulator stores the finished rows into ctl[progress_slot]
-        self.scan = np.empty((batch, r), dtype=np.float32)  # this step's scan, fresh at each begin()
+        self.num_beams = cfg.num_beams
         self.pose = np.empty((batch, 3), dtype=np.float32)  # the robot pose of each scan (odom[:, :3])
-        self._clusters = (np.empty((4, batch, kmax)), np.empty((batch, kmax), dtype=np.bool_))
+        self._clusters = (np.empty((4, batch, cfg.max_clusters)), np.empty((batch, cfg.max_clusters), dtype=np.bool_))
         self._blocks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # this step's outputs
         self._bind()
         self._result: torch.Tensor | None = None
-        self._open = False
         self.steps = 0  # steps opened and closed
         self.helper_envs = 0  # environments the helper thread tracked over those steps
         self.serial_steps = 0  # steps left to the serial tracker while backing off
@@ -128,15 +109,13 @@ class TrackerOverlap:
     def _bind(self) -> None:
         """(Re)start the helper on the core's current state arrays."""
         core = self.core
-        if core._arrays is None:
-            assert core.state is not None  # created in __init__
-            core._arrays = kernels.views(core.state, core.model)
-        self._arrays = core._arrays
-        cos, sin, factors, fmat, qmat = self._arrays[:5]
+        arrays, fp, ip = core.kernel_inputs()
+        self._arrays = arrays
+        cos, sin, factors, fmat, qmat = arrays[:5]
         c_xyr, c_valid = self._clusters
         self._args = (
             cos, sin, factors, self.pose, np.ones(self.batch, dtype=np.bool_), fmat, qmat,
-            core._fp, core._ip, *self._arrays[5:], c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid,
+            fp, ip, *arrays[5:], c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid,
         )
         self._scratch = kernels.scratch(core.cfg.max_tracks, core.cfg.max_clusters, self.num_beams)
         # A fresh control block per helper (a stopped one keeps its own, with _STOP set).
@@ -157,46 +136,58 @@ class TrackerOverlap:
         """Stop the helper thread (idempotent)."""
         self._finalizer()
 
-    # --- the simulator's side ---------------------------------------------------------------------
+    # --- the simulator's scan hook ----------------------------------------------------------------
 
-    def begin(self) -> bool:
-        """Open a step and wake the helper; False (and nothing opened) when the core's state is no longer
-        the one bound here (the simulator then ray-casts as usual)."""
-        if self.core.state is None or self.core.state.batch != self.batch:
-            return False
-        if self._backoff_left > 0:  # contended lately: serial for a while (see end())
+    def cast(
+        self, pose: np.ndarray, publish: Callable[[np.ndarray, np.ndarray, int], None]
+    ) -> torch.Tensor | None:
+        """One step's scan, tracked while it is cast: ``publish(out, progress, slot)`` ray-casts every
+        environment into ``out`` [B, R] and stores ``b + 1`` into ``progress[slot]`` once row ``b`` is final.
+
+        Returns the scan tensor (a fresh array each step), or None without calling ``publish`` when this
+        step is left to the serial tracker (backing off, another batch size, or a state that is no longer
+        the core's): the simulator then casts as usual. If ``publish`` raises, the rows it did not publish
+        are cancelled, the helper is waited for, and the error propagates.
+        """
+        if pose.shape != (self.batch, 3) or self.core.state is None or self.core.state.batch != self.batch:
+            return None
+        if self._backoff_left > 0:  # contended lately: serial for a while (see _contention)
             self._backoff_left -= 1
             self.serial_steps += 1
-            return False
-        if self._pid != os.getpid() or not self._thread.is_alive() or self.core._arrays is not self._arrays:
+            return None
+        arrays, _, _ = self.core.kernel_inputs()
+        if self._pid != os.getpid() or not self._thread.is_alive() or arrays is not self._arrays:
             self.close()  # forked child (no helper thread there), or a new state: start afresh
             self._bind()
         self._result = None
+        np.copyto(self.pose, pose)
         # Fresh arrays for this step's scan and outputs (handed to TorchRL as they are: no copies).
-        self.scan = np.empty((self.batch, self.num_beams), dtype=np.float32)
+        scan = np.empty((self.batch, self.num_beams), dtype=np.float32)
         self._blocks = kernels.output_blocks(self.batch, self.core.cfg.max_tracks)
-        self._open = True
-        _post(self.ctl, self._addr, self.scan, *self._blocks)
-        return True
+        _post(self.ctl, self._addr, scan, *self._blocks)
+        published = False
+        try:
+            publish(scan, self.ctl, _PROGRESS)
+            published = True
+        finally:
+            self._join(published)
+        self._result = torch.from_numpy(scan)
+        return self._result
 
-    def end(self, scan: torch.Tensor | None) -> None:
-        """Close the step: track what the helper has not, wait for it; ``scan`` is the tensor the
-        simulator returns for this step (None when the step failed before its scan was complete)."""
-        if not self._open:
-            return
-        self._open = False
-        if scan is None or int(self.ctl[_PROGRESS]) < self.batch:
-            _cancel(self.ctl)
+    def _join(self, published: bool) -> None:
+        """Close the step: track what the helper has not claimed, then wait for its last environment."""
+        if not published or int(self.ctl[_PROGRESS]) < self.batch:
+            _cancel(self.ctl)  # rows not published by now never will be
         here = _drain(self.ctl, self._scratch, *self._args)
         t0 = time.perf_counter()
         while not _wait_done(self.ctl, self.batch):
             if not self._thread.is_alive():  # it died inside an environment it had claimed
                 raise RuntimeError("the tracker's helper thread died (its traceback is printed above)")
         self._contention(time.perf_counter() - t0)
-        complete = int(self.ctl[_PROGRESS]) >= self.batch and not int(self.ctl[_CANCEL])
-        self._result = scan if complete else None
         self.steps += 1
         self.helper_envs += self.batch - here
+        if int(self.ctl[_CANCEL]):
+            self._blocks = None
 
     def _contention(self, waited: float) -> None:
         """Back off to the serial tracker when the main thread keeps waiting for the helper.
@@ -217,16 +208,16 @@ class TrackerOverlap:
         elif self._late < 0.01:
             self._backoff = _BACKOFF_MIN
 
-    # --- the tracker's side -----------------------------------------------------------------------
+    # --- the Tracker's step hook ------------------------------------------------------------------
 
     def collect(self, scan: torch.Tensor) -> dict[str, torch.Tensor] | None:
         """The outputs (``Tracker`` key schema, fresh tensors) of the step that produced ``scan``, once;
-        None if no step of this object produced that tensor (the caller then steps the core itself)."""
-        if self._result is None or scan is not self._result:
+        None if no completed step of this object produced that tensor (the caller then steps the core)."""
+        if self._result is None or scan is not self._result or self._blocks is None:
             return None
         self._result = None
-        self.core._raw_clusters = self._clusters  # read (and copied) only through TrackerCore.last_clusters
-        f, i, v = self._blocks  # type: ignore[misc]
+        self.core.record_clusters(self._clusters)
+        f, i, v = self._blocks
         out = kernels.output_views(f, i, v, self.batch, self.core.cfg.max_tracks)
         return {k: torch.from_numpy(a) for k, a in out.items()}
 
@@ -236,12 +227,7 @@ class TrackerOverlap:
 
 def _run_helper(*args: Any) -> None:
     """The helper thread's body: a 1 us timer slack (the default 50 us would blur its naps), then the loop."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, for this thread only
-    except (OSError, AttributeError):  # pragma: no cover - not Linux: naps are only less precise
-        pass
+    set_timer_slack(_TIMER_SLACK_NS)
     _helper_loop(*args)
 
 

@@ -9,8 +9,9 @@ num_beams: 360
 range_max: 8.0
 dt: 0.1
 backend: auto
-# track each scan on a second core while the simulator casts the next ones (same results; see config.py)
-overlap: true
+# optional: track each scan on a second core while the simulator casts the next ones (same results; off by
+# default; `python -m dugmr.speed.tracker_overhead 64` tells whether it pays here; see config.py)
+overlap: false
 clustering:
   lambda_deg: 20.0
   sigma_r: 0.02

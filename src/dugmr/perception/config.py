@@ -213,11 +213,12 @@ class TrackerConfig:
     dt: float = 0.1  # s, prediction step; must equal the env's dt (checked when attached to an env)
     # "auto" = numba on CPU when installed; "torch" = the pure-torch reference (any device).
     backend: Literal["auto", "torch", "numba"] = "auto"
-    # Track each environment's scan on a second core while the simulator ray-casts the next ones
-    # (dugmr.perception.overlap): the same results, bit for bit. Used only where it can be (numba
-    # backend, serial kernels, 2 CPUs and 2 numba threads, the tracker reading the simulator's scan).
-    # Set False when every core is taken already, e.g. one env per core in a multi-process collector.
-    overlap: bool = True
+    # Optional: track each environment's scan on a second core while the simulator ray-casts the next ones
+    # (dugmr.perception.overlap): the same results, bit for bit. Off by default: it pays only where a second
+    # core is idle (7-8 % of env-only throughput on the development VM, less than nothing on a busy one);
+    # `python -m dugmr.speed.tracker_overhead 64` tells whether it pays here. Used only where it can
+    # be (numba backend, serial kernels, 2 CPUs and 2 numba threads, the tracker reading the simulator's scan).
+    overlap: bool = False
     clustering: ClusterConfig = field(default_factory=ClusterConfig)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     association: AssociationConfig = field(default_factory=AssociationConfig)

@@ -7,13 +7,14 @@ block ``i`` of the others: a difference is the tracker alone, not a different nu
 timed in alternating blocks so that load from other processes on a shared machine falls on all alike; an
 overhead is the median over blocks of the paired difference in milliseconds per batched step.
 
-The tracked env runs the default configuration: where it can (``TrackerConfig.overlap``, see
-:mod:`dugmr.perception.overlap`) the tracker works on a helper thread while the simulator ray-casts. The
-same blocks also time the tracker with ``overlap=False`` (all of it on the main thread, after the ray
-casting), and an ``outputs only`` transform that writes the tracker's eight output tensors without computing
-them: the part of the overhead that is TorchRL and TensorDict handling a transform and its outputs, which no
-kernel speed removes. The time spent inside :meth:`TrackerCore.step` on the main thread (the serial path:
-resets, and every step where the overlap is off) is also clocked directly.
+The same blocks time the tracker twice: serially (``overlap=False``, the default: all of it on the main
+thread, after the ray casting) and with the optional overlap (``overlap=True``, see
+:mod:`dugmr.perception.overlap`: where it can, the tracker works on a helper thread while the simulator
+ray-casts), so ``overlap_saves_ms`` and ``overlap_pays`` say whether turning the overlap on pays on the machine
+at hand, under its present load. An ``outputs only`` transform writes the tracker's eight output tensors
+without computing them: the part of the overhead that is TorchRL and TensorDict handling a transform and its
+outputs, which no kernel speed removes. The time spent inside :meth:`TrackerCore.step` by the serial tracker
+is also clocked directly.
 
     from dugmr.speed.tracker_overhead import measure_tracker_overhead
     print(measure_tracker_overhead(num_envs=64))
@@ -117,14 +118,18 @@ def measure_tracker_overhead(
         tracker: :class:`~dugmr.perception.config.TrackerConfig` fields.
 
     Returns:
-        ``ms_bare``, ``ms_tracked`` (medians of wall-clock ms per step), ``overhead_ms`` (median paired
-        difference), ``serial_overhead_ms`` (the same with ``overlap=False``), ``outputs_only_ms`` (the same
-        for writing the outputs without tracking), ``core_ms`` (time inside ``TrackerCore.step`` on the main
-        thread per batched step, resets included), ``cpu_overhead_ms`` (the paired difference in process CPU
-        time, both threads, which leaves out waits for a core), ``overlap`` (the tracker's
-        ``overlap_status``), ``helper_share`` (the fraction of environment steps the helper thread tracked),
-        ``serial_share`` (the fraction of steps the contention back-off left to the serial tracker),
-        the per-block lists, and the settings.
+        ``ms_bare``, ``ms_tracked`` (medians of wall-clock ms per step; tracked: as ``tracker`` configures
+        it, serial by default), ``overhead_ms`` (its median paired difference to the bare env),
+        ``serial_overhead_ms`` and ``overlap_overhead_ms`` (the same with ``overlap=False`` and ``True``),
+        ``overlap_saves_ms`` (median paired difference serial minus overlap: positive where the overlap is
+        faster), ``overlap_pays`` (faster in at least 3 of 4 blocks and by the median, with the overlap
+        actually on), ``outputs_only_ms`` (the overhead of writing the outputs without tracking), ``core_ms``
+        (time inside the serial tracker's ``TrackerCore.step`` per batched step, resets included),
+        ``cpu_overhead_ms`` and ``overlap_cpu_overhead_ms`` (the paired differences in process CPU time, both
+        threads, which leave out waits for a core), ``overlap`` (the overlapped tracker's
+        ``overlap_status``), ``helper_share`` (the fraction of environment steps its helper thread tracked),
+        ``serial_share`` (the fraction of steps its contention back-off left to the serial tracker), the
+        per-block lists, and the settings.
     """
     torch.set_num_threads(torch_threads)
     overrides: dict[str, Any] = dict(BENCH_WORLD) if world == "bench" else {}
@@ -133,10 +138,11 @@ def measure_tracker_overhead(
         env = make_env(num_envs=num_envs, seed=seed, config=overrides)
         return env if transform is None else TransformedEnv(env, transform)
 
+    configured = Tracker(tracker).cfg.overlap  # the run's own setting: its overhead is ``overhead_ms``
     envs = {
         "bare": env_with(),
-        "tracked": env_with(Tracker(tracker)),
         "serial": env_with(Tracker({**dict(tracker or {}), "overlap": False})),
+        "overlap": env_with(Tracker({**dict(tracker or {}), "overlap": True})),
         "outputs_only": env_with(_OutputsOnly(tracker)),
     }
     tds = {k: e.reset() for k, e in envs.items()}
@@ -144,7 +150,7 @@ def measure_tracker_overhead(
     torch.set_num_threads(torch_threads)
     wall: dict[str, list[float]] = {k: [] for k in envs}
     cpu: dict[str, list[float]] = {k: [] for k in envs}
-    core_seconds = _clock(envs["tracked"].transform.core)
+    core_seconds = _clock(envs["serial"].transform.core)
     for rep in range(repeats + 1):
         for k, env in envs.items():
             ms, cms, tds[k] = _time_block(env, tds[k], warmup if rep == 0 else steps, acts[k])
@@ -154,12 +160,13 @@ def measure_tracker_overhead(
                 wall[k].append(ms)
                 cpu[k].append(cms)
 
-    def paired(k: str, times: dict[str, list[float]]) -> float:
-        return statistics.median([t - b for t, b in zip(times[k], times["bare"], strict=True)])
+    def paired(k: str, times: dict[str, list[float]], base: str = "bare") -> float:
+        return statistics.median([t - b for t, b in zip(times[k], times[base], strict=True)])
 
-
-    tracked = envs["tracked"].transform
-    ov = tracked._overlap
+    saves = [s - o for s, o in zip(wall["serial"], wall["overlap"], strict=True)]
+    tracked = "overlap" if configured else "serial"
+    with_overlap = envs["overlap"].transform
+    ov = with_overlap.step_hook
     return {
         "num_envs": num_envs,
         "steps_per_block": steps,
@@ -167,29 +174,47 @@ def measure_tracker_overhead(
         "torch_threads": torch.get_num_threads(),
         "world": world,
         "ms_bare": statistics.median(wall["bare"]),
-        "ms_tracked": statistics.median(wall["tracked"]),
-        "overhead_ms": paired("tracked", wall),
+        "ms_tracked": statistics.median(wall[tracked]),
+        "overhead_ms": paired(tracked, wall),
         "serial_overhead_ms": paired("serial", wall),
+        "overlap_overhead_ms": paired("overlap", wall),
+        "overlap_saves_ms": statistics.median(saves),
+        # Conservative: faster in at least three blocks out of four, and by the median too.
+        "overlap_pays": bool(ov is not None and statistics.median(saves) > 0
+                             and sum(d > 0 for d in saves) >= 0.75 * len(saves)),
         "outputs_only_ms": paired("outputs_only", wall),
         "core_ms": 1000 * core_seconds[0] / (repeats * steps),
-        "cpu_overhead_ms": paired("tracked", cpu),
-        "overlap": tracked.overlap_status,
+        "cpu_overhead_ms": paired(tracked, cpu),
+        "overlap_cpu_overhead_ms": paired("overlap", cpu),
+        "overlap": with_overlap.overlap_status,
         "helper_share": (ov.helper_envs / max((ov.steps + ov.serial_steps) * num_envs, 1)) if ov is not None else 0.0,
         "serial_share": (ov.serial_steps / max(ov.steps + ov.serial_steps, 1)) if ov is not None else 1.0,
         "blocks_bare": wall["bare"],
-        "blocks_tracked": wall["tracked"],
+        "blocks_tracked": wall[tracked],
+        "blocks_serial": wall["serial"],
+        "blocks_overlap": wall["overlap"],
     }
 
 
 def table(row: Mapping[str, Any]) -> str:
-    """Markdown rows for ``scripts/bench_env.py``'s tracker column."""
+    """Markdown rows for ``scripts/bench_env.py``'s tracker column, and whether the overlap pays here."""
+    verdict = "pays here: consider perception.overlap=true" if row["overlap_pays"] else (
+        "does not pay here: keep the default perception.overlap=false")
     return (
-        "| B | bare ms / step | with Tracker ms / step | tracker overhead ms / step | overhead with "
-        "overlap=False | outputs-only transform | in TrackerCore.step (main thread) | overhead, CPU time "
-        "(both threads) | helper thread's share |\n"
+        "| B | bare ms / step | with Tracker ms / step | serial tracker overhead ms / step | overhead with "
+        "overlap=True | outputs-only transform | in TrackerCore.step (serial) | overhead, CPU time "
+        "(overlap, both threads) | helper thread's share |\n"
         "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
-        f"| {row['num_envs']} | {row['ms_bare']:.2f} | {row['ms_tracked']:.2f} | {row['overhead_ms']:.3f} | "
-        f"{row['serial_overhead_ms']:.3f} | {row['outputs_only_ms']:.3f} | {row['core_ms']:.3f} | "
-        f"{row['cpu_overhead_ms']:.3f} | {100 * row['helper_share']:.0f} % |\n\n"
-        f"overlap: {row['overlap']}; steps left serial by the contention back-off: {100 * row['serial_share']:.0f} %"
+        f"| {row['num_envs']} | {row['ms_bare']:.2f} | {row['ms_tracked']:.2f} | {row['serial_overhead_ms']:.3f} | "
+        f"{row['overlap_overhead_ms']:.3f} | {row['outputs_only_ms']:.3f} | {row['core_ms']:.3f} | "
+        f"{row['overlap_cpu_overhead_ms']:.3f} | {100 * row['helper_share']:.0f} % |\n\n"
+        f"overlap: {row['overlap']}; steps left serial by the contention back-off: {100 * row['serial_share']:.0f} %; "
+        f"the overlap saves {row['overlap_saves_ms']:.3f} ms / step (median paired block): {verdict}"
     )
+
+
+if __name__ == "__main__":  # python -m dugmr.speed.tracker_overhead [B ...]: does the overlap pay here?
+    import sys
+
+    for b in [int(a) for a in sys.argv[1:]] or [64]:
+        print(table(measure_tracker_overhead(num_envs=b)))

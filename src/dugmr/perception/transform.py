@@ -184,6 +184,11 @@ class Tracker(Transform):
     are transformed into the robot frame of each scan on output. ``_reset`` clears the tracks of the
     environments flagged by ``"_reset"`` (all on a full reset). Ground truth (``truth``) is never read.
 
+    ``step_hook`` (None by default) is an object with ``collect(scan) -> outputs | None``: outputs already
+    computed for this very ``scan`` during the simulator's step, or None (the tracker then steps itself).
+    The optional overlap (``TrackerConfig.overlap``, off by default; :mod:`dugmr.perception.overlap`) sets
+    it at the first full reset where it can run; ``overlap_status`` says what was decided.
+
     Args:
         cfg: a :class:`~dugmr.perception.config.TrackerConfig` or a mapping of its fields.
         scan_key: key of the scan.

@@ -56,11 +56,12 @@ class ScanHook(Protocol):
 
     def cast(self, pose: np.ndarray, publish: Callable[[np.ndarray, np.ndarray, int], None]) -> torch.Tensor | None:
         """Called in a step in place of the ray casting, with the robot poses ``pose`` [B, 3] (float32, x, y,
-        yaw). ``publish(out, progress, slot)`` casts and noises every environment's scan into ``out``
-        (C-contiguous float32 [B, R]), storing ``b + 1`` into ``progress[slot]`` (int64, an atomic store)
-        once row ``b`` is final, so that another thread can start on it. Return the scan tensor (it becomes
-        the step's ``scan``) after calling ``publish`` once, or None without calling it (the env then casts
-        as usual: the same scan). An error raised by ``publish`` must propagate."""
+        yaw; a view of the state: copy what you keep). ``publish(out, progress, slot)`` casts and noises
+        every environment's scan into ``out`` (C-contiguous float32 [B, R]), storing ``b + 1`` into
+        ``progress[slot]`` (int64, an atomic store) once row ``b`` is final, so that another thread can start
+        on it. Return the scan tensor (it becomes the step's ``scan``) after calling ``publish`` once, or None
+        without calling it (the env then casts as usual: the same scan). An error raised by ``publish`` must
+        propagate."""
         ...
 
 

@@ -42,6 +42,7 @@ ppo:                                  # as the nominal stage except where noted 
   entropy_coef: 0.001
   critic_coef: 0.5
   loss_critic_type: l2
+  clip_value: null                    # value clipping (ClipPPOLoss clip_value); null = off
   epochs: 4
   minibatch_size: 256
   max_grad_norm: 0.5

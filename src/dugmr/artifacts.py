@@ -11,8 +11,8 @@ loaders of the artifacts (docs/training.md, docs/risk.md).
 
 Every checkpoint holds ``version`` (:data:`CHECKPOINT_VERSION`), ``stage``, ``observation``, ``config_hash``
 (``dugmr.stages.common.config_hash`` of the sections in :data:`SECTIONS`) and ``model`` besides its weights;
-what each stage adds is written by the stage itself (``checkpoint_state`` of ``stages/nominal_ppo.py``,
-``rvf_checkpoint`` of ``stages/rvf_train.py``).
+what each stage adds is written by the stage itself (``policy_checkpoint`` of ``stages/ppo_loop.py`` for the
+PPO stages, ``rvf_checkpoint`` of ``stages/rvf_train.py``).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Helpers every learning stage shares: run directory and resume, config hash, RNG state, time split,
 progress bar, validation evaluation and the learning-curve figure.
 
-The stage functions themselves stay top to bottom (``stages/nominal_ppo.py``); nothing here owns a loop.
+Nothing here owns a loop: the PPO loop, its loss and epochs are ``stages/ppo_loop.py``.
 Checkpoints (atomic save, checked load) and the loaders of the stages' artifacts are in ``dugmr/artifacts.py``.
 """
 
@@ -21,7 +21,6 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -289,53 +288,6 @@ def outcome_summary(outcome: torch.Tensor, speed_sum: torch.Tensor, steps: torch
         "eval/episode_steps": float(steps.mean()),
         "eval/episodes": float(outcome.numel()),
     }
-
-
-# --- PPO update ---------------------------------------------------------------------------------------
-
-LOSS_LOGS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx")
-
-
-def ppo_epochs(
-    loss_module: Any,
-    actor: TensorDictModuleBase,
-    critic: TensorDictModuleBase,
-    batch: TensorDictBase,
-    ppo: Mapping[str, Any],
-    optim: torch.optim.Optimizer,
-    generator: torch.Generator,
-) -> dict[str, float]:
-    """``ppo.epochs`` passes of shuffled minibatches (``ppo.minibatch_size``) of ``batch`` [N] through a
-    ``ClipPPOLoss``; the mean of each logged loss term and of both gradient norms over the Adam steps (keys
-    without the ``loss/`` prefix). ``batch`` may be ``[B, T]``; only the keys the loss reads are copied.
-
-    The gradients are clipped per network (``ppo.max_grad_norm``): one joint norm would let the critic's
-    larger gradient shrink the actor's.
-    """
-    tk = loss_module.tensor_keys
-    keys = [*actor.in_keys, *critic.in_keys, tk.action, tk.sample_log_prob, tk.advantage, tk.value_target, tk.value]
-    data = batch.select(*dict.fromkeys(keys)).reshape(-1)  # [B, T] -> [N]; minibatches copy only these keys
-    actor_params, critic_params = list(actor.parameters()), list(critic.parameters())
-    max_grad_norm, minibatch_size = float(ppo["max_grad_norm"]), int(ppo["minibatch_size"])
-    n = int(data.batch_size[0])
-    sums: dict[str, float] = {}
-    steps = 0
-    for _ in range(int(ppo["epochs"])):
-        for idx in torch.randperm(n, generator=generator).split(minibatch_size):
-            out = loss_module(data[idx])
-            loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", torch.zeros(()))
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            actor_norm = torch.nn.utils.clip_grad_norm_(actor_params, max_grad_norm)
-            critic_norm = torch.nn.utils.clip_grad_norm_(critic_params, max_grad_norm)
-            optim.step()
-            for k in LOSS_LOGS:
-                if k in out.keys():
-                    sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
-            sums["grad_norm_actor"] = sums.get("grad_norm_actor", 0.0) + float(actor_norm)
-            sums["grad_norm_critic"] = sums.get("grad_norm_critic", 0.0) + float(critic_norm)
-            steps += 1
-    return {k: v / max(steps, 1) for k, v in sums.items()}
 
 
 # --- learning curve -----------------------------------------------------------------------------------

@@ -5,8 +5,9 @@
     dugmr stage=nominal observation=dugm experiment=paper_cpu   # the full local budget (~2 h)
     dugmr stage=nominal resume=<run_dir>                        # continue after an interruption
 
-Reads top to bottom: create the env, the networks, the loss, the collector; then one loop of collect ->
-advantage -> PPO epochs -> log / evaluate / checkpoint. Writes to the run directory:
+The loop (collect -> advantage -> PPO epochs -> log / evaluate / checkpoint) is the PPO skeleton of
+``stages/ppo_loop.py``; :class:`NominalPPO` configures it: the batched env and TorchRL collector, GAE on one
+critic pass (:func:`bootstrap_values`), the training statistics and the validation. Writes to the run directory:
 
     config.yaml                the resolved config
     checkpoints/latest.pt      every ``checkpoint.every`` updates, atomically: networks, optimizer, RNG
@@ -19,9 +20,7 @@ advantage -> PPO epochs -> log / evaluate / checkpoint. Writes to the run direct
 
 from __future__ import annotations
 
-import math
-import time
-from collections import deque
+from collections.abc import Iterator
 from typing import Any
 
 import torch
@@ -31,29 +30,12 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import Composite
 from torchrl.envs import EnvBase, ExcludeTransform, RewardSum, StepCounter
-from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from dugmr.artifacts import CHECKPOINT_VERSION, atomic_save, load_checkpoint
 from dugmr.envs import make_env
-from dugmr.loggers import make_logger
 from dugmr.models import count_parameters, make_actor, make_critic
-from dugmr.stages.common import (
-    Progress,
-    Timers,
-    config_hash,
-    evaluate,
-    instrument_env,
-    plot_curves,
-    ppo_epochs,
-    prepare_run,
-    resolved,
-    rng_state,
-    seed_everything,
-    set_rng_state,
-)
-
-OUTCOMES = ("success", "collision", "timeout")
+from dugmr.stages.common import Timers, evaluate, instrument_env, plot_curves, prepare_run
+from dugmr.stages.ppo_loop import OUTCOMES, PPOStage, policy_checkpoint
 
 
 def build_env(cfg: DictConfig, num_envs: int, seed: int, exclude: list[str] | None = None) -> EnvBase:
@@ -113,122 +95,83 @@ def checkpoint_state(
     actor: torch.nn.Module, critic: torch.nn.Module, cfg: DictConfig, chash: str, **extra: Any
 ) -> dict[str, Any]:
     """What every nominal checkpoint holds (``nominal.pt`` and ``checkpoints/latest.pt``)."""
-    return {
-        "version": CHECKPOINT_VERSION,
-        "stage": "nominal",
-        "observation": str(cfg.observation.name),
-        "config_hash": chash,
-        "model": resolved(cfg.model),
-        "env": resolved(cfg.env),
-        "actor": actor.state_dict(),
-        "critic": critic.state_dict(),
-        **extra,
-    }
+    return policy_checkpoint("nominal", actor, critic, cfg, chash, **extra)
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
-    # Run directory (fresh or resumed) and settings
-    cfg, run_dir, resuming = prepare_run(cfg)
-    st = cfg.stage
-    ppo = st.ppo
-    torch.set_num_threads(int(st.num_threads))
-    seed = int(cfg.seed)
-    seed_everything(seed)
-    chash = config_hash(cfg)
-    num_envs, fpb, total = int(st.num_envs), int(st.frames_per_batch), int(st.total_frames)
-    if fpb % num_envs:
-        raise ValueError(f"stage.frames_per_batch={fpb} must be a multiple of stage.num_envs={num_envs}")
+class NominalPPO(PPOStage):
+    """PPO on the simulator's nominal reward: TorchRL collector over the batched env, GAE (Sec. Nominal Policy)."""
 
-    # Create envs: training and the fixed validation set
-    exclude = list(st.collector.exclude_keys or [])
-    env = build_env(cfg, num_envs, seed, exclude)
-    eval_env = build_env(cfg, int(st.eval.episodes), int(st.eval.seed), exclude=["scan", "tracks", "truth"])
-    timers = Timers()
-    instrument_env(env, timers)
+    name = "nominal"
+    window_keys = (*OUTCOMES, "return", "length")
 
-    # Create networks: actor and critic are independent instances (nothing shared)
-    actor = make_actor(env.observation_spec, env.action_spec, cfg.model)
-    critic = make_critic(env.observation_spec, cfg.model)
-    timers.wrap_module(actor, "inference")
+    def __init__(self, cfg: DictConfig) -> None:
+        cfg, run_dir, resuming = prepare_run(cfg)
+        self.prepare(cfg, run_dir, run_dir, resuming, int(cfg.seed))
+        st = cfg.stage
+        self.num_envs, self.fpb = int(st.num_envs), int(st.frames_per_batch)
+        if self.fpb % self.num_envs:
+            raise ValueError(f"stage.frames_per_batch={self.fpb} must be a multiple of stage.num_envs={self.num_envs}")
 
-    # Create loss and optimizer
-    # Values come from one critic pass per update (``bootstrap_values``); GAE only does the recursion.
-    advantage = GAE(gamma=float(ppo.gamma), lmbda=float(ppo.lmbda), value_network=None, average_gae=False)
-    loss_module = ClipPPOLoss(
-        actor_network=actor,
-        critic_network=critic,
-        clip_epsilon=float(ppo.clip_epsilon),
-        entropy_bonus=float(ppo.entropy_coef) > 0,
-        entropy_coeff=float(ppo.entropy_coef),
-        critic_coeff=float(ppo.critic_coef),
-        loss_critic_type=str(ppo.loss_critic_type),
-        normalize_advantage=bool(ppo.normalize_advantage),
-        clip_value=ppo.clip_value,
-    )
-    optim = torch.optim.Adam(loss_module.parameters(), lr=float(ppo.lr), eps=float(ppo.adam_eps))
-
-    # Resume: networks, optimizer, counters, RNG
-    frames, updates, wall_before = 0, 0, 0.0
-    window: dict[str, deque] = {k: deque(maxlen=int(st.log.window)) for k in (*OUTCOMES, "return", "length")}
-    latest = run_dir / "checkpoints" / "latest.pt"
-    if resuming and latest.is_file():
-        ckpt = load_checkpoint(latest, observation=str(cfg.observation.name), config_hash=chash)
-        actor.load_state_dict(ckpt["actor"])
-        critic.load_state_dict(ckpt["critic"])
-        optim.load_state_dict(ckpt["optim"])
-        frames, updates, wall_before = int(ckpt["frames"]), int(ckpt["updates"]), float(ckpt["wall_time"])
-        for k, v in ckpt.get("window", {}).items():
-            window[k].extend(v)
-        set_rng_state(ckpt["rng"], env)
-    logger = make_logger(cfg.logger, run_dir, resolved(cfg))
-    if hasattr(logger, "truncate"):
-        logger.truncate(updates)  # rows written after the checkpoint are replayed, not duplicated
-    remaining = max(0, total - frames)
-
-    # Create collector
-    collector: Any
-    if st.collector.kind == "single":
-        collector = Collector(
-            env,
-            actor,
-            frames_per_batch=fpb,
-            total_frames=remaining,
-            device=cfg.device,
-            auto_register_policy_transforms=False,
+    def setup(self) -> None:
+        # training env and the fixed validation set; actor and critic are independent instances
+        cfg = self.cfg
+        self.exclude = list(cfg.stage.collector.exclude_keys or [])
+        self.env = build_env(cfg, self.num_envs, self.seed, self.exclude)
+        self.eval_env = build_env(
+            cfg, int(cfg.stage.eval.episodes), int(cfg.stage.eval.seed), exclude=["scan", "tracks", "truth"]
         )
-    elif st.collector.kind == "multi_sync":
-        workers = int(st.collector.workers)
-        if num_envs % workers:
-            raise ValueError(f"stage.num_envs={num_envs} must be a multiple of stage.collector.workers={workers}")
-        env.close()
-        makers = [(lambda i=i: build_env(cfg, num_envs // workers, seed + 1000 * i, exclude)) for i in range(workers)]
-        collector = MultiSyncCollector(makers, actor, frames_per_batch=fpb, total_frames=remaining, device=cfg.device)
-    else:
-        raise ValueError(f"stage.collector.kind={st.collector.kind!r}; expected 'single' or 'multi_sync'")
+        self.timers = Timers()
+        instrument_env(self.env, self.timers)
+        self.actor = make_actor(self.env.observation_spec, self.env.action_spec, cfg.model)
+        self.critic = make_critic(self.env.observation_spec, cfg.model)
+        self.timers.wrap_module(self.actor, "inference")
+        # values come from one critic pass per update (bootstrap_values); GAE only does the recursion
+        ppo = cfg.stage.ppo
+        self.gae = GAE(gamma=float(ppo.gamma), lmbda=float(ppo.lmbda), value_network=None, average_gae=False)
 
-    print(
-        f"nominal: observation={cfg.observation.name} seed={seed} run_dir={run_dir}\n"
-        f"  actor {count_parameters(actor):,} params, critic {count_parameters(critic):,} params; "
-        f"{num_envs} envs x {fpb // num_envs} steps per update; {frames:,}/{total:,} frames done",
-        flush=True,
-    )
-    progress = Progress(total, initial=frames, enabled=bool(st.progress))
-    rows: list[dict[str, Any]] = list(getattr(logger, "rows", []))
-    last_eval: dict[str, float] = {}
-    gen = torch.Generator().manual_seed(seed + updates)
-    t_start = time.perf_counter()
-    t_collect = time.perf_counter()
+    def make_collector(self, remaining: int) -> None:
+        cfg, st = self.cfg, self.cfg.stage
+        if st.collector.kind == "single":
+            self.collector: Any = Collector(
+                self.env,
+                self.actor,
+                frames_per_batch=self.fpb,
+                total_frames=remaining,
+                device=cfg.device,
+                auto_register_policy_transforms=False,
+            )
+        elif st.collector.kind == "multi_sync":
+            workers = int(st.collector.workers)
+            if self.num_envs % workers:
+                raise ValueError(
+                    f"stage.num_envs={self.num_envs} must be a multiple of stage.collector.workers={workers}"
+                )
+            self.env.close()
+            n, seed, exclude = self.num_envs // workers, self.seed, self.exclude
+            makers = [(lambda i=i: build_env(cfg, n, seed + 1000 * i, exclude)) for i in range(workers)]
+            self.collector = MultiSyncCollector(
+                makers, self.actor, frames_per_batch=self.fpb, total_frames=remaining, device=cfg.device
+            )
+        else:
+            raise ValueError(f"stage.collector.kind={st.collector.kind!r}; expected 'single' or 'multi_sync'")
 
-    # Training loop
-    for batch in collector:
-        collect_s = time.perf_counter() - t_collect
-        parts = timers.pop()  # collection = sim + tracker + observation + inference + collector overhead
-        t_update = time.perf_counter()
-        n = batch.numel()
-        frames += n
-        updates += 1
+    def banner(self) -> str:
+        return (
+            f"nominal: observation={self.cfg.observation.name} seed={self.seed} run_dir={self.run_dir}\n"
+            f"  actor {count_parameters(self.actor):,} params, critic {count_parameters(self.critic):,} params; "
+            f"{self.num_envs} envs x {self.fpb // self.num_envs} steps per update; "
+            f"{self.frames:,}/{self.total:,} frames done"
+        )
 
-        # Episode statistics and per-term reward (raw, before scaling)
+    def collect(self) -> Iterator[tuple[TensorDictBase, dict[str, Any]]]:
+        for batch in self.collector:
+            # collection = sim + tracker + observation + inference + collector overhead
+            yield batch, {"parts": self.timers.pop()}
+        self.collector.shutdown()
+
+    def batch_metrics(self, batch: TensorDictBase, stats: dict[str, Any]) -> dict[str, Any]:
+        # episode statistics and per-term reward (raw, before scaling)
+        window = self.window
         nxt = batch["next"]
         done = nxt["done"].squeeze(-1)
         if bool(done.any()):
@@ -236,7 +179,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                 window[k].extend(nxt[k].squeeze(-1)[done].float().tolist())
             window["return"].extend(nxt["episode_reward"].squeeze(-1)[done].tolist())
             window["length"].extend(nxt["step_count"].squeeze(-1)[done].float().tolist())
-        metrics: dict[str, Any] = {"frames": frames, "updates": updates}
+        metrics: dict[str, Any] = {}
         for term in nxt["reward_terms"].keys():
             metrics[f"reward/{term}"] = float(nxt["reward_terms", term].mean())
         metrics["reward/total"] = float(nxt["reward"].mean())
@@ -245,94 +188,50 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             metrics.update({f"train/{k[0].upper()}R": sum(window[k]) / len(window[k]) for k in OUTCOMES})
             metrics["train/episode_return"] = sum(window["return"]) / len(window["return"])
             metrics["train/episode_length"] = sum(window["length"]) / len(window["length"])
+        return metrics
 
-        # Learning-rate schedule
-        lr = float(ppo.lr) * (max(0.0, 1.0 - (frames - n) / total) if ppo.anneal_lr else 1.0)
-        for group in optim.param_groups:
-            group["lr"] = lr
-
-        # Advantage (GAE) on the scaled reward, then PPO epochs over shuffled minibatches
-        nxt["reward"] = nxt["reward"] * float(ppo.reward_scale)
+    def compute_advantage(self, batch: TensorDictBase) -> None:
         with torch.no_grad():
-            bootstrap_values(critic, batch)
-            advantage(batch)
-        gae_s = time.perf_counter() - t_update
-        losses = ppo_epochs(loss_module, actor, critic, batch, ppo, optim, gen)
-        collector.update_policy_weights_()
-        metrics.update({f"loss/{k}": v for k, v in losses.items()})
-        metrics["loss/lr"] = lr
-        metrics["loss/value_mean"] = float(batch["state_value"].mean())
-        update_s = time.perf_counter() - t_update
+            bootstrap_values(self.critic, batch)
+            self.gae(batch)
 
-        # Validation with the deterministic policy on the fixed task set
-        t_other = time.perf_counter()
-        if updates % int(st.eval.every) == 0 or (frames >= total and st.eval.final):
-            last_eval = evaluate(actor, eval_env, int(st.eval.seed), int(st.eval.max_steps))
-            metrics.update(last_eval)
-        timers.pop()  # the loss's and the validation's forward passes are not collection time
-        eval_s = time.perf_counter() - t_other
+    def after_optimize(self, batch: TensorDictBase) -> dict[str, Any]:
+        self.collector.update_policy_weights_()
+        return {"loss/value_mean": float(batch["state_value"].mean())}
 
-        # Time split of this update
-        env_parts = sum(parts.values())
-        metrics.update({f"time/{k}": v for k, v in parts.items()})
-        metrics["time/collector_other"] = max(0.0, collect_s - env_parts)
-        metrics["time/collect"] = collect_s
-        metrics["time/update"] = update_s
-        metrics["time/gae"] = gae_s
-        metrics["time/eval"] = eval_s
-        metrics["time/fps"] = n / max(collect_s + update_s, 1e-9)  # collection plus updates
-        wall = wall_before + time.perf_counter() - t_start
-        metrics["time/wall"] = wall
+    def validate(self) -> dict[str, float]:
+        st = self.cfg.stage
+        return evaluate(self.actor, self.eval_env, int(st.eval.seed), int(st.eval.max_steps))
 
-        # Checkpoint (atomic), log, curve, progress bar
-        if updates % int(st.checkpoint.every) == 0 or frames >= total:
-            atomic_save(
-                checkpoint_state(
-                    actor,
-                    critic,
-                    cfg,
-                    chash,
-                    optim=optim.state_dict(),
-                    frames=frames,
-                    updates=updates,
-                    wall_time=wall,
-                    rng=rng_state(env if st.collector.kind == "single" else None),
-                    window={k: list(v) for k, v in window.items()},
-                ),
-                latest,
-            )
-        logger.log(metrics, step=updates)
-        rows.append({"step": updates, **metrics})
-        if updates % int(st.log.curve_every) == 0 or frames >= total:
-            plot_curves(rows, run_dir / "curve.png", title=f"nominal PPO, {cfg.observation.name}, seed {seed}")
-        progress.update(
-            n,
-            fps=round(metrics["time/fps"]),
-            SR=metrics.get("train/SR", float("nan")),
-            CR=metrics.get("train/CR", float("nan")),
-            eSR=last_eval.get("eval/SR", float("nan")),
-        )
-        t_collect = time.perf_counter()
+    def rng_env(self) -> Any:
+        return self.env if self.cfg.stage.collector.kind == "single" else None
 
-    collector.shutdown()
-    progress.close()
+    def timing_metrics(self, t: Any, batch: TensorDictBase, stats: dict[str, Any]) -> dict[str, Any]:
+        self.timers.pop()  # the loss's and the validation's forward passes are not collection time
+        parts = stats["parts"]
+        out: dict[str, Any] = {f"time/{k}": v for k, v in parts.items()}
+        out["time/collector_other"] = max(0.0, t["collect"] - sum(parts.values()))
+        out["time/collect"] = t["collect"]
+        out["time/update"] = t["update"]
+        out["time/gae"] = t["advantage"]
+        out["time/eval"] = t["eval"]
+        out["time/fps"] = batch.numel() / max(t["collect"] + t["update"], 1e-9)  # collection plus updates
+        return out
 
-    # Final artifacts: nominal.pt (policy + critic, small), curve, summary
-    if not last_eval and st.eval.final:
-        last_eval = evaluate(actor, eval_env, int(st.eval.seed), int(st.eval.max_steps))
-    final = checkpoint_state(actor, critic, cfg, chash, frames=frames, updates=updates, eval=last_eval)
-    atomic_save(final, run_dir / "nominal.pt")
-    plot_curves(rows, run_dir / "curve.png", title=f"nominal PPO, {cfg.observation.name}, seed {seed}")
-    logger.close()
-    eval_env.close()
-    if not env.is_closed:
-        env.close()
-    result = {"run_dir": str(run_dir), "frames": frames, "updates": updates, "config_hash": chash, **last_eval}
-    print(
-        "nominal: done "
-        + ", ".join(
-            f"{k}={v:.3f}" if isinstance(v, float) and not math.isnan(v) else f"{k}={v}" for k, v in result.items()
-        ),
-        flush=True,
-    )
-    return result
+    def progress_fields(self, metrics: Any) -> dict[str, Any]:
+        return {
+            "fps": round(metrics["time/fps"]),
+            "SR": metrics.get("train/SR", float("nan")),
+            "CR": metrics.get("train/CR", float("nan")),
+            "eSR": self.last_eval.get("eval/SR", float("nan")),
+        }
+
+    def plot(self, rows: list[dict[str, Any]], final: bool) -> None:
+        if final or self.updates % int(self.cfg.stage.log.curve_every) == 0 or self.frames >= self.total:
+            title = f"nominal PPO, {self.cfg.observation.name}, seed {self.seed}"
+            plot_curves(rows, self.run_dir / "curve.png", title=title)
+
+
+def run(cfg: DictConfig) -> dict[str, Any]:
+    """Train the nominal policy (see the module docstring for what the run directory receives)."""
+    return NominalPPO(cfg).run()

@@ -12,10 +12,10 @@ A stage subclasses :class:`PPOStage`, sets :attr:`PPOStage.name` and implements 
     validate()          ``eval/*`` of the current policy on the fixed validation tasks
 
 and, where it needs to, the optional ones: ``make_loss`` / ``minibatch_loss`` / ``update_keys`` /
-``grad_groups`` (another loss, e.g. PPO-Lagrangian's cost critic), ``optimize`` (around the epochs),
-``after_optimize`` (e.g. a Lagrange multiplier step from the batch's cost), ``extra_state`` /
-``load_extra_state`` (what else a checkpoint holds), ``timing_metrics``, ``progress_fields``, ``plot``,
-``before_training``, ``close``. ``nominal_ppo.NominalPPO`` and ``recovery_ppo.RecoveryPPO`` are the two
+``grad_groups`` / ``make_optimizer`` (another loss, e.g. PPO-Lagrangian's cost critic and its parameters),
+``optimize`` (around the epochs), ``after_optimize`` (e.g. a Lagrange multiplier step from the batch's cost),
+``extra_state`` / ``load_extra_state`` (what else a checkpoint holds), ``timing_metrics``,
+``progress_fields``, ``plot``, ``before_training``, ``close``. ``nominal_ppo.NominalPPO`` and ``recovery_ppo.RecoveryPPO`` are the two
 configured stages. The skeleton reads ``cfg.stage``: ``num_threads``, ``total_frames``, ``ppo.*``,
 ``eval.{every, final}``, ``checkpoint.every``, ``log.window``, ``progress``.
 

@@ -15,9 +15,10 @@ and, where it needs to, the optional ones: ``make_loss`` / ``minibatch_loss`` / 
 ``grad_groups`` / ``make_optimizer`` (another loss, e.g. PPO-Lagrangian's cost critic and its parameters),
 ``optimize`` (around the epochs), ``after_optimize`` (e.g. a Lagrange multiplier step from the batch's cost),
 ``extra_state`` / ``load_extra_state`` (what else a checkpoint holds), ``timing_metrics``,
-``progress_fields``, ``plot``, ``before_training``, ``close``. ``nominal_ppo.NominalPPO`` and ``recovery_ppo.RecoveryPPO`` are the two
-configured stages. The skeleton reads ``cfg.stage``: ``num_threads``, ``total_frames``, ``ppo.*``,
-``eval.{every, final}``, ``checkpoint.every``, ``log.window``, ``progress``.
+``progress_fields``, ``plot``, ``before_training``, ``close``. ``nominal_ppo.NominalPPO`` and
+``recovery_ppo.RecoveryPPO`` are the two configured stages. The skeleton reads ``cfg.stage``:
+``num_threads``, ``total_frames``, ``ppo.*``, ``eval.{every, final}``, ``checkpoint.every``, ``log.window``,
+``progress``.
 
 Files in :attr:`PPOStage.work_dir`: ``checkpoints/latest.pt`` (atomic, every ``checkpoint.every`` updates and
 at the end: networks, optimizer, counters, RNG, recent episode window, :meth:`PPOStage.extra_state`) and the
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -150,7 +152,7 @@ def policy_checkpoint(
 # --- the skeleton --------------------------------------------------------------------------------------
 
 
-class PPOStage:
+class PPOStage(ABC):
     """One PPO training stage; :meth:`run` is the whole loop, the hooks are what a stage configures.
 
     The subclass's ``__init__`` reads its config and calls :meth:`prepare` (``cfg``, ``run_dir``, ``work_dir``
@@ -176,30 +178,30 @@ class PPOStage:
 
     # --- hooks every stage implements --------------------------------------------------------------
 
+    @abstractmethod
     def setup(self) -> None:
         """Create ``self.env``, ``self.eval_env``, ``self.actor`` and ``self.critic`` (in the stage's order of
         random draws: it fixes the initial weights)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def make_collector(self, remaining: int) -> None:
         """Create what :meth:`collect` draws from; ``remaining`` frames of the budget are left."""
-        raise NotImplementedError
 
+    @abstractmethod
     def collect(self) -> Iterator[tuple[TensorDictBase, dict[str, Any]]]:
         """One ``(batch, stats)`` per update until the budget is spent; ``stats`` goes to the other hooks."""
-        raise NotImplementedError
 
+    @abstractmethod
     def batch_metrics(self, batch: TensorDictBase, stats: dict[str, Any]) -> dict[str, Any]:
         """The row's training statistics of this batch (also extends ``self.window``)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def compute_advantage(self, batch: TensorDictBase) -> None:
         """Write ``state_value``, ``advantage`` and ``value_target`` into ``batch`` (reward already scaled)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def validate(self) -> dict[str, float]:
         """``eval/*`` of the current policy on the fixed validation tasks."""
-        raise NotImplementedError
 
     # --- optional hooks ----------------------------------------------------------------------------
 
@@ -247,6 +249,7 @@ class PPOStage:
 
     def load_extra_state(self, ckpt: Mapping[str, Any]) -> None:
         """Restore what :meth:`extra_state` saved when resuming."""
+        return None
 
     def rng_env(self) -> EnvBase | None:
         """The env whose generator the checkpoint's RNG state includes."""
@@ -265,6 +268,7 @@ class PPOStage:
 
     def plot(self, rows: list[dict[str, Any]], final: bool) -> None:
         """Draw the curves after a logged row (``final``: after the last one); nothing by default."""
+        return None
 
     def banner(self) -> str:
         return f"{self.name}: seed={self.seed} run_dir={self.run_dir}; {self.frames:,}/{self.total:,} frames done"

@@ -1,0 +1,340 @@
+"""``LocalPlanner``: one control step of any dugmr controller from what a robot has, without ROS.
+
+    scan ranges (the policy's beam layout, ``inf`` invalid) + odometry pose and velocity + goal + time
+        -> tracker (clustering, association, Kalman) -> observation transform -> controller
+        -> (v, w) command, RVF score, mode
+
+The perception and observation state (tracks, LiDAR history) and the controller's state (the DUGM-R switch
+latch) are carried between calls exactly as the env-wrapped controller carries them in ``stage=evaluate``:
+the first step after :meth:`LocalPlanner.reset` takes the reset path of each transform (``Tracker._reset``,
+``ObservationTransform._reset``), every later step its step path (``_call``). So a simulator episode replayed
+through this class gives the simulator's commands (tests/test_deploy.py).
+
+Safe stop (v = w = 0, mode ``stop``, as Nav2's collision monitor would): a scan older than
+``scan_timeout`` (:meth:`LocalPlanner.stale`), a NaN beam (REP 117: an erroneous measurement), a non-finite
+pose, velocity or goal, or a controller that raises. A non-finite network output is the switching
+controller's own fault stop (``control/switching.py``).
+
+The ROS 2 node (``dugmr.ros.node``) and ``stage=replay`` both drive this class.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
+from torchrl.data import Bounded, Composite
+
+from dugmr.config import ConfigError, from_dict
+from dugmr.deploy.bag import LidarGeometry
+from dugmr.envs import observation_transforms
+from dugmr.perception import Tracker
+from dugmr.sim.config import EnvConfig
+from dugmr.sim.robot import action_to_command
+
+GOAL_FRAMES = ("base", "odom")
+MODES = ("nominal", "recovery", "stop")
+
+
+@dataclass
+class Command:
+    """One control step's output: the command, the RVF score (NaN: none), the mode and why it stopped."""
+
+    v: float
+    w: float
+    risk: float = float("nan")
+    mode: str = "nominal"
+    reason: str = ""
+    action: tuple[float, float] = (float("nan"), float("nan"))
+
+    @property
+    def label(self) -> str:
+        """``mode`` with the stop reason (the ``/dugmr/mode`` string)."""
+        return f"{self.mode}: {self.reason}" if self.reason else self.mode
+
+
+class SpecEnv:
+    """What controllers and checkpoint loaders read of an env, without a simulator: ``cfg`` (an
+    ``EnvConfig``), ``base_env``, ``observation_spec`` (batch 1) and ``action_spec`` ([-1, 1]^2)."""
+
+    def __init__(self, env_cfg: EnvConfig, observation: Any = None) -> None:
+        self.cfg = env_cfg
+        self.base_env = self
+        spec = Composite(shape=(1,))
+        if observation is not None:
+            observation.transform_observation_spec(spec)
+        self.observation_spec = spec
+        self.action_spec = Bounded(low=-1.0, high=1.0, shape=(1, 2), dtype=torch.float32)
+
+
+def lookahead_goal(path_xy: np.ndarray, robot_xy: np.ndarray, distance: float = 1.5) -> np.ndarray:
+    """The point ``distance`` m along a path (``[N, 2]``, e.g. a Nav2 ``nav_msgs/Path``) past its point nearest
+    the robot, as the simulator's planner gives the policy a look-ahead local goal (``planner.lookahead``
+    1.5 m); the path's end when it is shorter."""
+    p = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+    if len(p) == 0:
+        raise ValueError("empty path: no local goal")
+    i = int(np.argmin(np.linalg.norm(p - np.asarray(robot_xy, dtype=np.float64)[None], axis=1)))
+    left = float(distance)
+    for j in range(i, len(p) - 1):
+        seg = p[j + 1] - p[j]
+        n = float(np.linalg.norm(seg))
+        if n >= left and n > 0:
+            return p[j] + seg * (left / n)
+        left -= n
+    return p[-1].copy()
+
+
+class LocalPlanner:
+    """Scan + odometry + goal -> command, for one robot (batch 1).
+
+    Args:
+        controller: a dugmr ``Controller`` (``SwitchingController`` for DUGM-R, with torch or ONNX networks).
+        env_cfg: the simulator config the policy was trained with (LiDAR, robot limits, control step).
+        observation: the observation transform (``None`` for controllers that read raw sensor keys).
+        tracker: the ``Tracker`` transform (``None`` when neither observation nor controller needs tracks).
+        scan_timeout: s; a scan older than this is stale (the caller asks :meth:`stale`).
+        nan_beams: ``"stop"`` (a NaN beam stops the robot) or ``"invalid"`` (it is a missing return).
+    """
+
+    def __init__(
+        self,
+        controller: Any,
+        env_cfg: EnvConfig,
+        observation: Any = None,
+        tracker: Tracker | None = None,
+        scan_timeout: float = 0.3,
+        nan_beams: str = "stop",
+    ) -> None:
+        if nan_beams not in ("stop", "invalid"):
+            raise ConfigError(f"nan_beams={nan_beams!r}: choose 'stop' or 'invalid'")
+        if not scan_timeout > 0:
+            raise ConfigError(f"scan_timeout={scan_timeout}: must be > 0 s")
+        self.controller = controller.eval() if hasattr(controller, "eval") else controller
+        self.env_cfg = env_cfg
+        self.observation = observation
+        self.tracker = tracker
+        self.scan_timeout = float(scan_timeout)
+        self.nan_beams = nan_beams
+        self.geometry = LidarGeometry.of_env(env_cfg)
+        self.keys = list(controller.in_keys)
+        self.last_scan_stamp: float | None = None
+        self.steps = 0
+        self.stops: dict[str, int] = {}
+        self._fresh = True
+        self._tracks: dict[str, torch.Tensor] | None = None
+
+    # --- construction ---------------------------------------------------------------------------------
+
+    @classmethod
+    def from_run(cls, run: str | Path, backend: str = "torch", bundle: str | Path | None = None,
+                 recovery: str | None = None, **kwargs: Any) -> LocalPlanner:
+        """DUGM-R from a run directory (``nominal.pt``, ``rvf.pt``, ``recovery.pt``, ``thresholds.json``,
+        ``config.yaml``; ``checkpoints/dugm`` is one). ``backend="onnx"`` runs the networks of an exported
+        bundle (``bundle``, default ``<run>/onnx``) with onnxruntime; perception and observation stay torch."""
+        from dugmr.control.switching import SwitchingController
+        from dugmr.stages.evaluate import env_requirements
+
+        run = Path(run)
+        if backend == "onnx":
+            return cls.from_bundle(bundle or run / "onnx", **kwargs)
+        if backend != "torch":
+            raise ConfigError(f"backend={backend!r}: choose 'torch' or 'onnx'")
+        cfg = _run_config(run)
+        req = env_requirements(SwitchingController, OmegaConf.create({"checkpoint": str(run / "nominal.pt")}), cfg)
+        env_cfg, obs, trk = _perception(cfg, req)
+        env = SpecEnv(env_cfg, obs)
+        ctrl = SwitchingController.from_artifacts(
+            run / "nominal.pt", run / "rvf.pt", recovery or run / "recovery.pt", run / "thresholds.json", env,
+            req["observation"],
+        )
+        return cls(ctrl, env_cfg, obs, trk, **kwargs)
+
+    @classmethod
+    def from_bundle(cls, bundle: str | Path, **kwargs: Any) -> LocalPlanner:
+        """From an exported ONNX bundle alone (``manifest.json`` holds the configs and thresholds)."""
+        from dugmr.deploy.runtime import load_bundle
+
+        manifest, ctrl_factory = load_bundle(bundle)
+        env_cfg, obs, trk = _perception(manifest["config"], {"observation": manifest["observation"]})
+        return cls(ctrl_factory(SpecEnv(env_cfg, obs)), env_cfg, obs, trk, **kwargs)
+
+    @classmethod
+    def from_node(cls, cfg: DictConfig, node: DictConfig, **kwargs: Any) -> LocalPlanner:
+        """Any controller of ``conf/controller/`` (learned ones with their checkpoints), as ``stage=evaluate``
+        builds it, but for a robot: ``cfg`` gives env/observation/perception for controllers without a run."""
+        from dugmr.stages.evaluate import build_controller, controller_class, env_requirements
+
+        cls_ = controller_class(node)
+        req = env_requirements(cls_, node, cfg)
+        if req["observation"] != "none" and req["observation_config"] is None:
+            req["observation_config"] = None
+        base = cfg
+        ck = node.get("checkpoint")
+        if ck and Path(str(ck)).is_file():
+            for cand in (Path(str(ck)).parent / "config.yaml", Path(str(ck)).parent.parent / "config.yaml"):
+                if cand.is_file():
+                    base = OmegaConf.load(cand)
+                    break
+        env_cfg, obs, trk = _perception(base, req)
+        env = SpecEnv(env_cfg, obs)
+        ctrl = build_controller(cls_, node, env, req["observation"])
+        return cls(ctrl, env_cfg, obs, trk, **kwargs)
+
+    # --- state ----------------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """A new episode (a new goal): tracks, observation history and the switch latch are cleared."""
+        self._fresh = True
+        self._tracks = None
+        if hasattr(self.controller, "reset"):
+            self.controller.reset(None)
+
+    def reset_perception(self) -> None:
+        """Forget tracks and observation history but keep the controller's state (an odometry reset: the
+        tracks live in the odometry frame)."""
+        self._fresh = True
+        self._tracks = None
+
+    def stale(self, now: float) -> bool:
+        """Whether the newest scan (stamp of the last :meth:`step`) is older than ``scan_timeout`` at ``now``."""
+        return self.last_scan_stamp is None or now - self.last_scan_stamp > self.scan_timeout
+
+    def stop(self, reason: str) -> Command:
+        """A stop command (v = w = 0) with its reason (counted in :attr:`stops`)."""
+        self.stops[reason.split(":")[0]] = self.stops.get(reason.split(":")[0], 0) + 1
+        return Command(0.0, 0.0, float("nan"), "stop", reason, (-1.0, 0.0))
+
+    # --- one step ---------------------------------------------------------------------------------------
+
+    def step(
+        self,
+        ranges: np.ndarray | torch.Tensor,
+        stamp: float,
+        pose: tuple[float, float, float],
+        twist: tuple[float, float],
+        goal: tuple[float, float],
+        goal_frame: str = "odom",
+        new_scan: bool = True,
+    ) -> Command:
+        """One control step.
+
+        Args:
+            ranges: [R] float32 in the policy's beam layout (``bag.to_policy_scan``), ``inf`` invalid.
+            stamp: the scan's time in s.
+            pose: odometry x, y (m), yaw (rad) at the scan.
+            twist: odometry v (m/s), w (rad/s): the executed command the policy reads as ``prev_command``.
+            goal: the local goal, in the robot frame (``goal_frame="base"``) or the odometry frame.
+            new_scan: False when a scan is used for a second control step (a 5 Hz LiDAR under a 10 Hz
+                loop): the tracker is not stepped again on it; the observation is recomputed.
+        """
+        if goal_frame not in GOAL_FRAMES:
+            raise ConfigError(f"goal_frame={goal_frame!r}: choose one of {GOAL_FRAMES}")
+        self.last_scan_stamp = float(stamp)
+        scan = torch.as_tensor(np.asarray(ranges, dtype=np.float32)).reshape(1, -1)
+        if scan.shape[1] != self.geometry.num_beams:
+            return self.stop(f"scan has {scan.shape[1]} beams, the policy {self.geometry.num_beams}")
+        if bool(torch.isnan(scan).any()):
+            if self.nan_beams == "stop":
+                return self.stop("scan non-finite (NaN beams)")
+            scan = torch.nan_to_num(scan, nan=float("inf"))
+        vals = [*pose, *twist, *goal]
+        if not all(math.isfinite(float(x)) for x in vals):
+            return self.stop("odometry or goal non-finite")
+        x, y, yaw = (float(p) for p in pose)
+        if goal_frame == "odom":
+            dx, dy = float(goal[0]) - x, float(goal[1]) - y
+            c, s = math.cos(yaw), math.sin(yaw)
+            local = (c * dx + s * dy, -s * dx + c * dy)
+        else:
+            local = (float(goal[0]), float(goal[1]))
+        odom = torch.tensor([[pose[0], pose[1], pose[2], twist[0], twist[1]]], dtype=torch.float32)
+        lg = torch.tensor([local], dtype=torch.float32)
+        td = TensorDict(
+            {"scan": scan, "odom": odom, "local_goal": lg, "final_goal": lg.clone(),
+             "prev_command": odom[:, 3:5].clone()},
+            batch_size=[1],
+        )
+        try:
+            with torch.no_grad():
+                self._perceive(td, new_scan)
+                out = self.controller(td.select(*self.keys, strict=False))
+            action = out.get("action").reshape(-1).float()
+            if not bool(torch.isfinite(action).all()):
+                return self.stop("controller output non-finite")
+            cmd = action_to_command(action[None], self.env_cfg.robot)[0]
+        except Exception as exc:  # noqa: BLE001  a raising controller must never leave the robot moving
+            return self.stop(f"controller raised: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
+        self.steps += 1
+        keys = out.keys()
+        risk = float(out.get("rvf_score").reshape(-1)[0]) if "rvf_score" in keys else float("nan")
+        mode = "recovery" if "recovery_active" in keys and bool(out.get("recovery_active").reshape(-1)[0]) else "nominal"
+        if "controller_fault" in keys and bool(out.get("controller_fault").reshape(-1)[0]):
+            self.stops["controller fault"] = self.stops.get("controller fault", 0) + 1
+            return Command(0.0, 0.0, risk, "stop", "controller fault (non-finite RVF score or action)",
+                           (float(action[0]), float(action[1])))
+        return Command(float(cmd[0]), float(cmd[1]), risk, mode, "", (float(action[0]), float(action[1])))
+
+    def _perceive(self, td: TensorDict, new_scan: bool) -> None:
+        fresh = self._fresh
+        if self.tracker is not None:
+            core = self.tracker.core
+            if fresh:
+                core.reset(None, batch=1)
+            if fresh or new_scan or self._tracks is None:
+                self._tracks = core.step(td.get("scan"), td.get("odom"))
+            self.tracker._write(td, dict(self._tracks))
+        if self.observation is not None:
+            if fresh:
+                self.observation.reset_state(None)
+                arr = self.observation.compute_reset(td, None)
+            else:
+                arr = self.observation.compute(td)
+            self.observation._write(td, arr)
+        self._fresh = False
+
+
+def _run_config(run: Path) -> DictConfig:
+    path = run / "config.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: a run directory holds the config.yaml of its training run")
+    cfg = OmegaConf.load(path)
+    assert isinstance(cfg, DictConfig)
+    return cfg
+
+
+def _perception(cfg: Mapping[str, Any] | DictConfig, req: Mapping[str, Any]) -> tuple[EnvConfig, Any, Any]:
+    """Env config, observation transform and Tracker transform of a training config (what the env builds)."""
+    from dugmr.envs import make_tracker
+    from dugmr.stages.common import resolved
+
+    def plain(x: Any) -> Any:
+        return resolved(x) if isinstance(x, DictConfig) else (dict(x) if x is not None else None)
+
+    env_cfg = from_dict(EnvConfig, plain(cfg.get("env")) or {})
+    obs_name = str(req.get("observation") or "none")
+    obs_cfg = req.get("observation_config")
+    if obs_cfg is None and cfg.get("observation") is not None and cfg["observation"].get("name") == obs_name:
+        obs_cfg = plain(cfg["observation"])
+    trk_cfg = req.get("tracker_config") or plain(cfg.get("perception"))
+    obs, trk = None, None
+    if obs_name != "none":
+        ts = observation_transforms(obs_name, env_cfg, obs_cfg, trk_cfg)
+        obs = ts[-1]
+        trk = ts[0] if len(ts) > 1 else None
+    if trk is None and req.get("tracks"):
+        trk = make_tracker(env_cfg, trk_cfg)
+    return env_cfg, obs, trk
+
+
+def planner_summary(p: LocalPlanner) -> dict[str, Any]:
+    """What a run of the planner did: steps, stops by reason, the LiDAR geometry it expects."""
+    return {"steps": p.steps, "stops": dict(p.stops), "geometry": dataclasses.asdict(p.geometry)}

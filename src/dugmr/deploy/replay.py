@@ -138,6 +138,7 @@ def replay(bag: str | Path, planner: LocalPlanner, cfg: ReplayConfig | None = No
     series: dict[str, list[float]] = {k: [] for k in ("t", "v", "w", "risk", "recovery", "stop", "ref_v", "ref_w")}
     modes: dict[str, int] = {}
     planner.reset()
+    planner.stops = {}
     last_odom_i, last_pose, reset_at = -1, None, -1
     prev_scan_t: int | None = None
     writer = BagWriter(out_bag, storage) if out_bag is not None else None
@@ -155,7 +156,7 @@ def replay(bag: str | Path, planner: LocalPlanner, cfg: ReplayConfig | None = No
                 prev_scan_t = scan.t_ns
             oi = _latest(odom_t, t)
             if (t - scan.t_ns) / 1e9 > cfg.scan_timeout:
-                cmd = planner.stop(f"scan stale ({(t - scan.t_ns) / 1e9:.2f} s old)")
+                cmd = planner.stop(f"scan stale: {(t - scan.t_ns) / 1e9:.2f} s old")
             elif oi < 0 or (t - odom_t[oi]) / 1e9 > cfg.odom_timeout:
                 cmd = planner.stop("odometry missing")
             if cmd is None:

@@ -12,6 +12,12 @@ process CPU clock (mean: robust when other jobs share the CPU). Prints a Markdow
 Tracker (clustering, association, Kalman update), the DUGM observation, then the switching controller (RVF,
 nominal and recovery actors, switch). Each part is timed per step over ``--steps`` steps of a real episode
 (the simulator's own step is not counted); prints median and p99 per part and for the sum.
+
+``--deploy RUN``: the same scan-to-command latency through ``dugmr.deploy.LocalPlanner``, the class the ROS 2
+node runs (scan array, odometry and goal in; command out), once with the torch networks and once with the
+ONNX bundle (``--bundle``, default: exported into a temporary directory) run by onnxruntime.
+
+    python scripts/bench_controller.py --deploy checkpoints/dugm --threads 2 --steps 300
 """
 
 from __future__ import annotations
@@ -115,6 +121,55 @@ def bench_dugm_r(run: Path, steps: int, warmup: int, seed: int) -> list[dict]:
     ]
 
 
+@torch.no_grad()
+def bench_deploy(run: Path, bundle: Path | None, steps: int, warmup: int, seed: int, threads: int) -> list[dict]:
+    """Scan-to-command wall time (ms) of ``LocalPlanner.step`` at B = 1, torch and ONNX backends, on the
+    scans of one simulator episode driven by the planner itself (episodes restart when they end)."""
+    import tempfile
+
+    from omegaconf import OmegaConf
+
+    from dugmr.deploy.export import export_bundle
+    from dugmr.deploy.planner import LocalPlanner
+    from dugmr.envs import make_env
+    from dugmr.stages.common import resolved
+
+    cfg = OmegaConf.load(run / "config.yaml")
+    tmp = None
+    if bundle is None:
+        tmp = tempfile.TemporaryDirectory()
+        bundle = Path(tmp.name) / "onnx"
+        export_bundle(run, bundle, check_samples=8)
+    planners = {"torch": LocalPlanner.from_run(run), "onnx": LocalPlanner.from_bundle(bundle, threads=threads)}
+    rows = []
+    for name, planner in planners.items():
+        env = make_env(1, observation="none", seed=seed, config=resolved(cfg.env))
+        td = env.reset()
+        planner.reset()
+        wall = []
+        for i in range(warmup + steps):
+            o = td.get("odom")[0].tolist()
+            scan = td.get("scan")[0].numpy()
+            goal = td.get("local_goal")[0].tolist()
+            t0 = time.perf_counter()
+            cmd = planner.step(scan, 0.1 * i, o[:3], o[3:5], goal, "base")
+            if i >= warmup:
+                wall.append(1000 * (time.perf_counter() - t0))
+            td.set("action", torch.tensor([cmd.action], dtype=torch.float32))
+            td = env.step(td)
+            td = env.step_mdp(td)
+            if bool(td.get("done").any()):
+                td = env.reset()
+                planner.reset()
+        env.close()
+        w = np.asarray(wall)
+        rows.append({"part": f"LocalPlanner.step ({name})", "steps": steps, "median_ms": float(np.median(w)),
+                     "p99_ms": float(np.percentile(w, 99)), "mean_ms": float(w.mean())})
+    if tmp is not None:
+        tmp.cleanup()
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controllers", nargs="+", default=["stop", "dwa", "mppi", "orca"])
@@ -125,9 +180,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", nargs="*", default=[], help="controller.field=value, e.g. mppi.batch_size=500")
     p.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
     p.add_argument("--dugm-r", type=Path, default=None, help="a DUGM-R artifact directory: live latency at B = 1")
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--deploy", type=Path, default=None, help="a DUGM-R run: LocalPlanner latency, torch and ONNX")
+    p.add_argument("--bundle", type=Path, default=None, help="the ONNX bundle for --deploy (default: export one)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (and onnxruntime's for --deploy)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.deploy is not None:
+        rows = bench_deploy(args.deploy, args.bundle, max(args.steps, 200), max(args.warmup, 10), args.seed,
+                            args.threads)
+        print(f"scan to command at B = 1, {torch.get_num_threads()} thread(s), {rows[0]['steps']} steps")
+        print("| part | median ms | p99 ms | mean ms |")
+        print("|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['part']} | {r['median_ms']:.2f} | {r['p99_ms']:.2f} | {r['mean_ms']:.2f} |")
+        if args.json:
+            args.json.write_text(json.dumps({"rows": rows, "torch": torch.__version__}, indent=2))
+        return 0
     if args.dugm_r is not None:
         rows = bench_dugm_r(args.dugm_r, max(args.steps, 200), args.warmup, args.seed)
         print(f"DUGM-R live step at B = 1, {torch.get_num_threads()} torch thread(s), {rows[0]['steps']} steps")

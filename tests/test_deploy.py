@@ -17,8 +17,16 @@ pytest.importorskip("rosbags")
 from dugmr.config import ConfigError  # noqa: E402
 from dugmr.control.switching import SwitchingController  # noqa: E402
 from dugmr.deploy.bag import BagWriter, LidarGeometry, read_topics, to_policy_scan, yaw_of  # noqa: E402
-from dugmr.deploy.export import ACTION_TOLERANCE, LOGIT_TOLERANCE, export_bundle, export_network  # noqa: E402
-from dugmr.deploy.export import ActorHead, actor_network, rvf_network, sample_inputs  # noqa: E402
+from dugmr.deploy.export import (  # noqa: E402  # noqa: E402
+    ACTION_TOLERANCE,
+    LOGIT_TOLERANCE,
+    ActorHead,
+    actor_network,
+    export_bundle,
+    export_network,
+    rvf_network,
+    sample_inputs,
+)
 from dugmr.deploy.loop import ControlLoop  # noqa: E402
 from dugmr.deploy.planner import LocalPlanner, SpecEnv, lookahead_goal  # noqa: E402
 from dugmr.deploy.record import record_episode  # noqa: E402
@@ -110,10 +118,17 @@ def test_bundle_refuses_a_changed_network(bundle, tmp_path):
 def _sim(seed: int = 3):
     cfg = OmegaConf.load(RUN / "config.yaml")
     req = env_requirements(SwitchingController, OmegaConf.create({"checkpoint": str(RUN / "nominal.pt")}), cfg)
-    env = make_env(1, observation="dugm", seed=seed, config=resolved(cfg.env),
-                   observation_config=req["observation_config"], tracker_config=req["tracker_config"])
-    ctrl = SwitchingController.from_artifacts(RUN / "nominal.pt", RUN / "rvf.pt", RUN / "recovery.pt",
-                                              RUN / "thresholds.json", env, "dugm")
+    env = make_env(
+        1,
+        observation="dugm",
+        seed=seed,
+        config=resolved(cfg.env),
+        observation_config=req["observation_config"],
+        tracker_config=req["tracker_config"],
+    )
+    ctrl = SwitchingController.from_artifacts(
+        RUN / "nominal.pt", RUN / "rvf.pt", RUN / "recovery.pt", RUN / "thresholds.json", env, "dugm"
+    )
     return env, ctrl
 
 
@@ -171,9 +186,18 @@ def test_replay_reproduces_the_simulator_commands_torch_and_onnx(recorded, bundl
 # --- bad logs -------------------------------------------------------------------------------------------
 
 
-def _copy(src, dst, storage="sqlite3", keep_scan=lambda i: True, keep_odom=lambda i: True, shift=lambda i, t: t,
-          odom_edit=None, ranges_edit=None, topics=("/scan", "/odom", "/local_goal", "/cmd_vel"),
-          keep_pose=lambda i: True):
+def _copy(
+    src,
+    dst,
+    storage="sqlite3",
+    keep_scan=lambda i: True,
+    keep_odom=lambda i: True,
+    shift=lambda i, t: t,
+    odom_edit=None,
+    ranges_edit=None,
+    topics=("/scan", "/odom", "/local_goal", "/cmd_vel"),
+    keep_pose=lambda i: True,
+):
     """Rewrite a recorded bag with its messages dropped, re-stamped or edited (message i of each topic)."""
     msgs = read_topics(src, topics)
     with BagWriter(dst, storage) as bag:
@@ -195,9 +219,10 @@ def _copy(src, dst, storage="sqlite3", keep_scan=lambda i: True, keep_odom=lambd
                 if not keep_pose(i):
                     continue
                 p = m.msg.pose
-                bag.pose(shift(i, m.t_ns), p.position.x, p.position.y, yaw_of(p.orientation), topic,
-                         m.msg.header.frame_id)
-        for i, m in enumerate(msgs.get("/cmd_vel", [])):
+                bag.pose(
+                    shift(i, m.t_ns), p.position.x, p.position.y, yaw_of(p.orientation), topic, m.msg.header.frame_id
+                )
+        for m in msgs.get("/cmd_vel", []):
             bag.twist(m.t_ns, m.msg.linear.x, m.msg.angular.z)
     return dst
 
@@ -257,8 +282,13 @@ def test_an_odometry_reset_restarts_tracking_and_drops_an_old_odom_goal(sqlite_b
         return (x - x0, y - y0, yaw) if i >= 15 else (x, y, yaw)
 
     # the goals were sent before the reset, in the odometry frame of then
-    bag = _copy(path, tmp_path / "reset", odom_edit=reset, topics=("/scan", "/odom", "/local_goal", "/goal_pose"),
-                keep_pose=lambda i: i < 15)
+    bag = _copy(
+        path,
+        tmp_path / "reset",
+        odom_edit=reset,
+        topics=("/scan", "/odom", "/local_goal", "/goal_pose"),
+        keep_pose=lambda i: i < 15,
+    )
     s = replay(bag, torch_planner)  # goal in the robot frame (/local_goal, held from step 14): unaffected
     assert len([e for e in s["events"] if "odometry jumped" in e]) == 1 and s["modes"].get("stop", 0) == 0
     s2 = replay(bag, torch_planner, ReplayConfig(goal_topic="/goal_pose"))  # odometry-frame goal from before it

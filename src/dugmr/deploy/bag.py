@@ -64,13 +64,19 @@ class LidarGeometry:
     def of_env(cls, env_cfg: Any) -> LidarGeometry:
         """The simulator's LiDAR (``sim/geometry.py:beam_angles``: beam i at ``2 pi i / R``)."""
         lid = env_cfg.lidar
-        return cls(int(lid.num_beams), 0.0, 2 * math.pi / int(lid.num_beams), float(lid.range_min),
-                   float(lid.range_max))
+        return cls(
+            int(lid.num_beams), 0.0, 2 * math.pi / int(lid.num_beams), float(lid.range_min), float(lid.range_max)
+        )
 
     @classmethod
     def of_msg(cls, msg: Any) -> LidarGeometry:
-        return cls(len(msg.ranges), float(msg.angle_min), float(msg.angle_increment), float(msg.range_min),
-                   float(msg.range_max))
+        return cls(
+            len(msg.ranges),
+            float(msg.angle_min),
+            float(msg.angle_increment),
+            float(msg.range_min),
+            float(msg.range_max),
+        )
 
     @property
     def fov(self) -> float:
@@ -126,7 +132,7 @@ def to_policy_scan(ranges: Sequence[float] | np.ndarray, src: LidarGeometry, dst
                 f"policy's {math.degrees(abs(dst.angle_increment)):.3f} deg: too coarse to resample; refusing"
             )
         theta = dst.angle_min + dst.angle_increment * np.arange(dst.num_beams)
-        idx = np.rint(((theta - src.angle_min) / src.angle_increment)).astype(np.int64)
+        idx = np.rint((theta - src.angle_min) / src.angle_increment).astype(np.int64)
         idx = idx % src.num_beams if src.fov >= 2 * math.pi - 1e-6 else np.clip(idx, 0, src.num_beams - 1)
         r, nan, valid = r[idx], nan[idx], valid[idx]
     with np.errstate(invalid="ignore"):
@@ -196,8 +202,15 @@ class BagWriter:
         stamp = t["builtin_interfaces/msg/Time"](sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
         return t["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
 
-    def scan(self, t_ns: int, ranges: np.ndarray, geom: LidarGeometry, topic: str = "/scan",
-             scan_time: float = 0.1, raw: bool = False) -> None:
+    def scan(
+        self,
+        t_ns: int,
+        ranges: np.ndarray,
+        geom: LidarGeometry,
+        topic: str = "/scan",
+        scan_time: float = 0.1,
+        raw: bool = False,
+    ) -> None:
         """A ``LaserScan``; ``ranges`` in the simulator's convention (``inf`` invalid -> 0.0) unless ``raw``."""
         r = np.asarray(ranges, dtype=np.float32) if raw else to_msg_ranges(ranges)
         msg = self._types["sensor_msgs/msg/LaserScan"](
@@ -217,13 +230,16 @@ class BagWriter:
     def _pose(self, x: float, y: float, yaw: float) -> Any:
         t = self._types
         q = t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
-        return t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
-                                           orientation=q)
+        return t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0), orientation=q
+        )
 
     def _twist(self, v: float, w: float) -> Any:
         t = self._types
-        return t["geometry_msgs/msg/Twist"](linear=t["geometry_msgs/msg/Vector3"](x=float(v), y=0.0, z=0.0),
-                                            angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(w)))
+        return t["geometry_msgs/msg/Twist"](
+            linear=t["geometry_msgs/msg/Vector3"](x=float(v), y=0.0, z=0.0),
+            angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(w)),
+        )
 
     def odom(self, t_ns: int, x: float, y: float, yaw: float, v: float, w: float, topic: str = "/odom") -> None:
         t = self._types
@@ -236,8 +252,9 @@ class BagWriter:
         )
         self._write(topic, "nav_msgs/msg/Odometry", t_ns, msg)
 
-    def pose(self, t_ns: int, x: float, y: float, yaw: float = 0.0, topic: str = "/goal_pose",
-             frame: str = ODOM_FRAME) -> None:
+    def pose(
+        self, t_ns: int, x: float, y: float, yaw: float = 0.0, topic: str = "/goal_pose", frame: str = ODOM_FRAME
+    ) -> None:
         msg = self._types["geometry_msgs/msg/PoseStamped"](header=self._header(t_ns, frame), pose=self._pose(x, y, yaw))
         self._write(topic, "geometry_msgs/msg/PoseStamped", t_ns, msg)
 

@@ -67,21 +67,27 @@ def rvf_network(rvf: nn.Module) -> GridScalarNetwork:
     return net
 
 
-def export_network(module: nn.Module, array_shape: tuple[int, ...], scalar_dim: int, path: Path,
-                   output: str) -> Path:
+def export_network(module: nn.Module, array_shape: tuple[int, ...], scalar_dim: int, path: Path, output: str) -> Path:
     """One network to ONNX with a dynamic batch axis (inputs ``array``, ``scalars``; output ``output``)."""
     module = module.eval()
     example = (torch.zeros(1, *array_shape), torch.zeros(1, scalar_dim))
     with torch.no_grad():
         torch.onnx.export(
-            module, example, str(path), input_names=list(INPUTS), output_names=[output], opset_version=OPSET,
-            dynamic_axes={"array": {0: "batch"}, "scalars": {0: "batch"}, output: {0: "batch"}}, dynamo=False,
+            module,
+            example,
+            str(path),
+            input_names=list(INPUTS),
+            output_names=[output],
+            opset_version=OPSET,
+            dynamic_axes={"array": {0: "batch"}, "scalars": {0: "batch"}, output: {0: "batch"}},
+            dynamo=False,
         )
     return path
 
 
-def sample_inputs(array_shape: tuple[int, ...], scalar_dim: int, n: int = 64, seed: int = 0,
-                  low: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def sample_inputs(
+    array_shape: tuple[int, ...], scalar_dim: int, n: int = 64, seed: int = 0, low: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """``n`` inputs inside the observation's value ranges (array in [low, 1] rounded to float16 as the
     transforms store it, scalars in [-1, 1]) for the torch-vs-onnxruntime check."""
     g = np.random.default_rng(seed)
@@ -100,8 +106,9 @@ def max_abs_difference(module: nn.Module, path: Path, arr: np.ndarray, q: np.nda
     with torch.no_grad():
         ref = module(torch.from_numpy(arr), torch.from_numpy(q)).numpy()
     got = sess.run(None, {"array": arr, "scalars": q})[0]
-    single = np.concatenate([sess.run(None, {"array": arr[i : i + 1], "scalars": q[i : i + 1]})[0]
-                             for i in range(min(8, len(arr)))])
+    single = np.concatenate(
+        [sess.run(None, {"array": arr[i : i + 1], "scalars": q[i : i + 1]})[0] for i in range(min(8, len(arr)))]
+    )
     return float(max(np.abs(ref - got).max(), np.abs(ref[: len(single)] - single).max()))
 
 
@@ -109,8 +116,9 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def export_bundle(run: str | Path, out: str | Path, recovery: str | Path | None = None,
-                  check_samples: int = 64) -> dict[str, Any]:
+def export_bundle(
+    run: str | Path, out: str | Path, recovery: str | Path | None = None, check_samples: int = 64
+) -> dict[str, Any]:
     """Export the DUGM-R networks of a run directory (``nominal.pt``, ``rvf.pt``, ``recovery.pt``,
     ``thresholds.json``, ``config.yaml``) to ``out``; returns the manifest (also written as ``manifest.json``).
 
@@ -132,14 +140,18 @@ def export_bundle(run: str | Path, out: str | Path, recovery: str | Path | None 
     if str(recovery) != "stop":
         nets["recovery"] = (ActorHead(actor_network(ctrl.recovery_actor)), "action")
     nets["rvf"] = (rvf_network(ctrl.rvf), "rvf_logit")
-    shape = tuple(int(x) for x in nets["nominal"][0].net.array_shape)
+    head = nets["nominal"][0]
+    assert isinstance(head, ActorHead)
+    shape = tuple(int(x) for x in head.net.array_shape)
     q_dim = 4
     arr, q = sample_inputs(shape, q_dim, check_samples, low=float(obs.low))
     files: dict[str, Any] = {}
     for name, (module, output) in nets.items():
         path = export_network(module, shape, q_dim, out / f"{name}.onnx", output)
         files[name] = {
-            "file": path.name, "sha256": _sha256(path), "output": output,
+            "file": path.name,
+            "sha256": _sha256(path),
+            "output": output,
             "output_shape": ["batch", 2 if output == "action" else 1],
             "max_abs_diff_vs_torch": max_abs_difference(module, path, arr, q),
         }
@@ -152,28 +164,54 @@ def export_bundle(run: str | Path, out: str | Path, recovery: str | Path | None 
         "recovery": "stop" if str(recovery) == "stop" else "learned",
         "config": cfg,
         "config_hash": th.get("config_hash"),
-        "thresholds": {"eps_on": float(ctrl.eps_on), "eps_return": float(ctrl.eps_return),
-                       "score": "sigmoid(rvf_logit)", "rule": "Eq. dugm-switching-rule (control/switching.py)"},
-        "inputs": {
-            "array": {"key": f"observation/{kind}", "kind": kind, "shape": ["batch", *shape], "dtype": "float32",
-                      "range": [float(obs.low), 1.0],
-                      "note": "float16 values of the observation transform, cast to float32"},
-            "scalars": {"key": "observation/scalars", "shape": ["batch", q_dim], "dtype": "float32",
-                        "range": [-1.0, 1.0],
-                        "normalisation": {
-                            "q0": f"min(|local_goal| / {obs.cfg.scalars.goal_distance_scale}, 1)",
-                            "q1": "atan2(local_goal.y, local_goal.x) / pi",
-                            "q2": f"prev_v / {env_cfg.robot.v_max}", "q3": f"prev_w / {env_cfg.robot.w_max}"}},
+        "thresholds": {
+            "eps_on": float(ctrl.eps_on),
+            "eps_return": float(ctrl.eps_return),
+            "score": "sigmoid(rvf_logit)",
+            "rule": "Eq. dugm-switching-rule (control/switching.py)",
         },
-        "action": {"range": [-1.0, 1.0], "v": f"{env_cfg.robot.v_max} * (a_v + 1) / 2",
-                   "w": f"{env_cfg.robot.w_max} * a_w"},
+        "inputs": {
+            "array": {
+                "key": f"observation/{kind}",
+                "kind": kind,
+                "shape": ["batch", *shape],
+                "dtype": "float32",
+                "range": [float(obs.low), 1.0],
+                "note": "float16 values of the observation transform, cast to float32",
+            },
+            "scalars": {
+                "key": "observation/scalars",
+                "shape": ["batch", q_dim],
+                "dtype": "float32",
+                "range": [-1.0, 1.0],
+                "normalisation": {
+                    "q0": f"min(|local_goal| / {obs.cfg.scalars.goal_distance_scale}, 1)",
+                    "q1": "atan2(local_goal.y, local_goal.x) / pi",
+                    "q2": f"prev_v / {env_cfg.robot.v_max}",
+                    "q3": f"prev_w / {env_cfg.robot.w_max}",
+                },
+            },
+        },
+        "action": {
+            "range": [-1.0, 1.0],
+            "v": f"{env_cfg.robot.v_max} * (a_v + 1) / 2",
+            "w": f"{env_cfg.robot.w_max} * a_w",
+        },
         "control_step_s": float(env_cfg.dt),
         "lidar": dataclasses.asdict(planner.geometry),
         "networks": files,
-        "check": {"samples": int(check_samples), "tolerance_action": ACTION_TOLERANCE,
-                  "tolerance_logit": LOGIT_TOLERANCE},
-        "exported_with": {"torch": torch.__version__, "onnxruntime": ort.__version__, "opset": OPSET,
-                          "python": platform.python_version(), "machine": platform.machine()},
+        "check": {
+            "samples": int(check_samples),
+            "tolerance_action": ACTION_TOLERANCE,
+            "tolerance_logit": LOGIT_TOLERANCE,
+        },
+        "exported_with": {
+            "torch": torch.__version__,
+            "onnxruntime": ort.__version__,
+            "opset": OPSET,
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+        },
         "source": str(run),
     }
     worst = {n: f["max_abs_diff_vs_torch"] for n, f in files.items()}

@@ -27,8 +27,9 @@ from dugmr.deploy.planner import Command, LocalPlanner, lookahead_goal
 class ControlLoop:
     """Newest messages in, one command per :meth:`tick` out."""
 
-    def __init__(self, planner: LocalPlanner, lookahead: float = 1.5, odom_jump: float = 0.5,
-                 goal_tolerance: float | None = None) -> None:
+    def __init__(
+        self, planner: LocalPlanner, lookahead: float = 1.5, odom_jump: float = 0.5, goal_tolerance: float | None = None
+    ) -> None:
         self.planner = planner
         self.lookahead = float(lookahead)
         self.odom_jump = float(odom_jump)

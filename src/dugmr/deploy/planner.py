@@ -135,8 +135,14 @@ class LocalPlanner:
     # --- construction ---------------------------------------------------------------------------------
 
     @classmethod
-    def from_run(cls, run: str | Path, backend: str = "torch", bundle: str | Path | None = None,
-                 recovery: str | None = None, **kwargs: Any) -> LocalPlanner:
+    def from_run(
+        cls,
+        run: str | Path,
+        backend: str = "torch",
+        bundle: str | Path | None = None,
+        recovery: str | None = None,
+        **kwargs: Any,
+    ) -> LocalPlanner:
         """DUGM-R from a run directory (``nominal.pt``, ``rvf.pt``, ``recovery.pt``, ``thresholds.json``,
         ``config.yaml``; ``checkpoints/dugm`` is one). ``backend="onnx"`` runs the networks of an exported
         bundle (``bundle``, default ``<run>/onnx``) with onnxruntime; perception and observation stay torch."""
@@ -153,17 +159,22 @@ class LocalPlanner:
         env_cfg, obs, trk = _perception(cfg, req)
         env = SpecEnv(env_cfg, obs)
         ctrl = SwitchingController.from_artifacts(
-            run / "nominal.pt", run / "rvf.pt", recovery or run / "recovery.pt", run / "thresholds.json", env,
+            run / "nominal.pt",
+            run / "rvf.pt",
+            recovery or run / "recovery.pt",
+            run / "thresholds.json",
+            env,
             req["observation"],
         )
         return cls(ctrl, env_cfg, obs, trk, **kwargs)
 
     @classmethod
-    def from_bundle(cls, bundle: str | Path, **kwargs: Any) -> LocalPlanner:
-        """From an exported ONNX bundle alone (``manifest.json`` holds the configs and thresholds)."""
+    def from_bundle(cls, bundle: str | Path, threads: int = 1, **kwargs: Any) -> LocalPlanner:
+        """From an exported ONNX bundle alone (``manifest.json`` holds the configs and thresholds);
+        ``threads``: onnxruntime's intra-op threads."""
         from dugmr.deploy.runtime import load_bundle
 
-        manifest, ctrl_factory = load_bundle(bundle)
+        manifest, ctrl_factory = load_bundle(bundle, threads=threads)
         env_cfg, obs, trk = _perception(manifest["config"], {"observation": manifest["observation"]})
         return cls(ctrl_factory(SpecEnv(env_cfg, obs)), env_cfg, obs, trk, **kwargs)
 
@@ -177,7 +188,7 @@ class LocalPlanner:
         req = env_requirements(cls_, node, cfg)
         if req["observation"] != "none" and req["observation_config"] is None:
             req["observation_config"] = None
-        base = cfg
+        base: Any = cfg
         ck = node.get("checkpoint")
         if ck and Path(str(ck)).is_file():
             for cand in (Path(str(ck)).parent / "config.yaml", Path(str(ck)).parent.parent / "config.yaml"):
@@ -259,8 +270,13 @@ class LocalPlanner:
         odom = torch.tensor([[pose[0], pose[1], pose[2], twist[0], twist[1]]], dtype=torch.float32)
         lg = torch.tensor([local], dtype=torch.float32)
         td = TensorDict(
-            {"scan": scan, "odom": odom, "local_goal": lg, "final_goal": lg.clone(),
-             "prev_command": odom[:, 3:5].clone()},
+            {
+                "scan": scan,
+                "odom": odom,
+                "local_goal": lg,
+                "final_goal": lg.clone(),
+                "prev_command": odom[:, 3:5].clone(),
+            },
             batch_size=[1],
         )
         try:
@@ -272,15 +288,25 @@ class LocalPlanner:
                 return self.stop("controller output non-finite")
             cmd = action_to_command(action[None], self.env_cfg.robot)[0]
         except Exception as exc:  # noqa: BLE001  a raising controller must never leave the robot moving
-            return self.stop(f"controller raised: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}")
+            return self.stop(
+                f"controller raised: {type(exc).__name__}: {str(exc).splitlines()[0][:200] if str(exc) else ''}"
+            )
         self.steps += 1
         keys = out.keys()
         risk = float(out.get("rvf_score").reshape(-1)[0]) if "rvf_score" in keys else float("nan")
-        mode = "recovery" if "recovery_active" in keys and bool(out.get("recovery_active").reshape(-1)[0]) else "nominal"
+        mode = (
+            "recovery" if "recovery_active" in keys and bool(out.get("recovery_active").reshape(-1)[0]) else "nominal"
+        )
         if "controller_fault" in keys and bool(out.get("controller_fault").reshape(-1)[0]):
             self.stops["controller fault"] = self.stops.get("controller fault", 0) + 1
-            return Command(0.0, 0.0, risk, "stop", "controller fault (non-finite RVF score or action)",
-                           (float(action[0]), float(action[1])))
+            return Command(
+                0.0,
+                0.0,
+                risk,
+                "stop",
+                "controller fault (non-finite RVF score or action)",
+                (float(action[0]), float(action[1])),
+            )
         return Command(float(cmd[0]), float(cmd[1]), risk, mode, "", (float(action[0]), float(action[1])))
 
     def _perceive(self, td: TensorDict, new_scan: bool) -> None:

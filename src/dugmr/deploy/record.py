@@ -21,8 +21,15 @@ from dugmr.sim.robot import action_to_command
 T0_NS = 1_700_000_000 * 1_000_000_000  # an epoch-like start, as a robot's clock gives
 
 
-def record_episode(env: Any, controller: Any, path: str | Path, storage: str = "sqlite3", max_steps: int = 600,
-                   t0_ns: int = T0_NS, distro: str = "humble") -> dict[str, Any]:
+def record_episode(
+    env: Any,
+    controller: Any,
+    path: str | Path,
+    storage: str = "sqlite3",
+    max_steps: int = 600,
+    t0_ns: int = T0_NS,
+    distro: str = "humble",
+) -> dict[str, Any]:
     """Run one episode of ``controller`` on ``env`` (batch 1, already seeded) and write it to the bag ``path``.
 
     Returns the episode's outcome and the commands [T, 2] (v, w) the controller gave.
@@ -68,5 +75,11 @@ def record_episode(env: Any, controller: Any, path: str | Path, storage: str = "
                 outcome = next((n for n in ("success", "collision", "timeout") if bool(nxt.get(n).any())), "done")
                 break
             td = env.step_mdp(td)
-    return {"steps": steps, "outcome": outcome, "commands": commands, "bag": str(path), "storage": storage,
-            "task_id": int(base.world_state()["task_id"][0])}
+    return {
+        "steps": steps,
+        "outcome": outcome,
+        "commands": commands,
+        "bag": str(path),
+        "storage": storage,
+        "task_id": int(base.world_state()["task_id"][0]),
+    }

@@ -74,9 +74,14 @@ def control_steps(scan_t: list[int], dt: float, cfg: ReplayConfig) -> tuple[list
     """The control steps (stamp ns, scan index, new scan?) of a replay and the scan timing it found."""
     if len(scan_t) < 2:
         return [(t, i, True) for i, t in enumerate(scan_t)], {"scans": len(scan_t)}
-    per = np.diff(np.asarray(scan_t, dtype=np.int64)) / 1e9
-    timing = {"scans": len(scan_t), "period_median_s": float(np.median(per)), "period_p95_s": float(np.percentile(per, 95)),
-              "period_max_s": float(per.max()), "rate_hz": float(1.0 / np.median(per))}
+    per = np.diff(np.asarray(scan_t, dtype=np.int64)).astype(np.float64) / 1e9
+    timing: dict[str, Any] = {
+        "scans": len(scan_t),
+        "period_median_s": float(np.median(per)),
+        "period_p95_s": float(np.percentile(per, 95)),
+        "period_max_s": float(per.max()),
+        "rate_hz": float(1.0 / np.median(per)),
+    }
     if abs(timing["period_median_s"] - dt) <= cfg.rate_tolerance * dt:
         timing["mode"] = "one step per scan"
         return [(t, i, True) for i, t in enumerate(scan_t)], timing
@@ -97,8 +102,14 @@ def control_steps(scan_t: list[int], dt: float, cfg: ReplayConfig) -> tuple[list
     return steps, timing
 
 
-def replay(bag: str | Path, planner: LocalPlanner, cfg: ReplayConfig | None = None, out_bag: str | Path | None = None,
-           storage: str = "sqlite3", figure: str | Path | None = None) -> dict[str, Any]:
+def replay(
+    bag: str | Path,
+    planner: LocalPlanner,
+    cfg: ReplayConfig | None = None,
+    out_bag: str | Path | None = None,
+    storage: str = "sqlite3",
+    figure: str | Path | None = None,
+) -> dict[str, Any]:
     """Replay ``bag`` through ``planner``; returns a summary (and the per-step arrays under ``"series"``)."""
     cfg = cfg or ReplayConfig()
     cfg.validate()
@@ -150,7 +161,8 @@ def replay(bag: str | Path, planner: LocalPlanner, cfg: ReplayConfig | None = No
             scan = scans[si]
             cmd: Command | None = None
             if new and prev_scan_t is not None and (scan.t_ns - prev_scan_t) / 1e9 > cfg.scan_timeout:
-                events.append(f"{(t - t_start) / 1e9:.2f} s: scan gap of {(scan.t_ns - prev_scan_t) / 1e9:.2f} s, tracker restarted")
+                gap = (scan.t_ns - prev_scan_t) / 1e9
+                events.append(f"{(t - t_start) / 1e9:.2f} s: scan gap of {gap:.2f} s, tracker restarted")
                 planner.reset_perception()
             if new:
                 prev_scan_t = scan.t_ns
@@ -167,8 +179,10 @@ def replay(bag: str | Path, planner: LocalPlanner, cfg: ReplayConfig | None = No
                     for j in range(last_odom_i + 1, oi + 1):
                         p = odoms[j].msg.pose.pose.position
                         if last_pose is not None and math.hypot(p.x - last_pose[0], p.y - last_pose[1]) > cfg.odom_jump:
-                            events.append(f"{(odom_t[j] - t_start) / 1e9:.2f} s: odometry jumped "
-                                          f"{math.hypot(p.x - last_pose[0], p.y - last_pose[1]):.2f} m (reset), tracker restarted")
+                            events.append(
+                                f"{(odom_t[j] - t_start) / 1e9:.2f} s: odometry jumped "
+                                f"{math.hypot(p.x - last_pose[0], p.y - last_pose[1]):.2f} m (reset), tracker restarted"
+                            )
                             planner.reset_perception()
                             reset_at = odom_t[j]
                         last_pose = (p.x, p.y)

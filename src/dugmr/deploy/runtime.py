@@ -72,8 +72,8 @@ def read_manifest(bundle: str | Path, verify: bool = True) -> dict[str, Any]:
 
 def load_bundle(bundle: str | Path, threads: int = 1) -> tuple[dict[str, Any], Callable[[Any], Any]]:
     """The manifest and a factory ``env -> SwitchingController`` with the bundle's ONNX networks."""
-    from dugmr.control.switching import SwitchingController, stop_policy
     from dugmr.control.base import robot_config_of
+    from dugmr.control.switching import SwitchingController, stop_policy
 
     bundle = Path(bundle)
     m = read_manifest(bundle)

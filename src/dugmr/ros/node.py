@@ -18,6 +18,7 @@ import math
 import sys
 from typing import Any
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
@@ -39,8 +40,14 @@ class LocalPlannerNode(Node):
     def __init__(self) -> None:
         super().__init__("dugmr_local_planner")
         p = {
-            "run": "checkpoints/dugm", "bundle": "none", "rate": 10.0, "scan_timeout": 0.3, "lookahead": 1.5,
-            "twist_stamped": False, "threads": 1, "nan_beams": "stop",
+            "run": "checkpoints/dugm",
+            "bundle": "none",
+            "rate": 10.0,
+            "scan_timeout": 0.3,
+            "lookahead": 1.5,
+            "twist_stamped": False,
+            "threads": 1,
+            "nan_beams": "stop",
         }
         for k, v in p.items():
             self.declare_parameter(k, v)
@@ -48,7 +55,7 @@ class LocalPlannerNode(Node):
         import torch
 
         torch.set_num_threads(int(get("threads")))
-        kw = {"scan_timeout": float(get("scan_timeout")), "nan_beams": str(get("nan_beams"))}
+        kw: dict[str, Any] = {"scan_timeout": float(get("scan_timeout")), "nan_beams": str(get("nan_beams"))}
         bundle = str(get("bundle"))
         bundle = "" if bundle in ("", "none") else bundle
         planner = LocalPlanner.from_bundle(bundle, **kw) if bundle else LocalPlanner.from_run(get("run"), **kw)
@@ -80,7 +87,7 @@ class LocalPlannerNode(Node):
         self.loop.on_goal(msg.pose.position.x, msg.pose.position.y, frame)
 
     def on_path(self, msg: Path) -> None:
-        self.loop.on_path([(ps.pose.position.x, ps.pose.position.y) for ps in msg.poses])
+        self.loop.on_path(np.array([(ps.pose.position.x, ps.pose.position.y) for ps in msg.poses]))
 
     def on_timer(self) -> None:
         try:

@@ -1,7 +1,7 @@
 """``dugmr stage=export``: the ONNX bundle of a DUGM-R run (``deploy/export.py``).
 
-    dugmr stage=export run_dir=runs/dugm_r                    # exports runs/dugm_r/onnx/
-    dugmr stage=export stage.checkpoint=checkpoints/dugm      # the committed artifacts -> <run_dir>/onnx/
+dugmr stage=export run_dir=runs/dugm_r                    # exports runs/dugm_r/onnx/
+dugmr stage=export stage.checkpoint=checkpoints/dugm      # the committed artifacts -> <run_dir>/onnx/
 """
 
 from __future__ import annotations

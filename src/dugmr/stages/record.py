@@ -46,12 +46,19 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     env_cfg["max_steps"] = int(st.max_steps)
     out = []
     for i in range(episodes):
-        env = make_env(1, observation=req["observation"], seed=int(cfg.seed) + i, config=env_cfg,
-                       observation_config=req["observation_config"], tracker_config=req["tracker_config"],
-                       tracks=req["tracks"])
+        env = make_env(
+            1,
+            observation=req["observation"],
+            seed=int(cfg.seed) + i,
+            config=env_cfg,
+            observation_config=req["observation_config"],
+            tracker_config=req["tracker_config"],
+            tracks=req["tracks"],
+        )
         ctrl = build_controller(cls, node, env, req["observation"])
-        rec = record_episode(env, ctrl, run_dir / f"bag_{i}", str(st.storage), int(st.max_steps) + 1,
-                             distro=str(st.distro))
+        rec = record_episode(
+            env, ctrl, run_dir / f"bag_{i}", str(st.storage), int(st.max_steps) + 1, distro=str(st.distro)
+        )
         env.close()
         rec.pop("commands")
         out.append(rec)

@@ -23,7 +23,7 @@ from dugmr.deploy.replay import ReplayConfig, replay, write_summary
 
 def make_planner(cfg: DictConfig) -> LocalPlanner:
     st, node = cfg.stage, cfg.get("controller")
-    kw = {"scan_timeout": float(st.scan_timeout), "nan_beams": str(st.nan_beams)}
+    kw: dict[str, Any] = {"scan_timeout": float(st.scan_timeout), "nan_beams": str(st.nan_beams)}
     if node is not None and node.get("_target_") and node.get("name") != "dugm_r":
         return LocalPlanner.from_node(cfg, node, **kw)
     backend = str(st.backend)
@@ -43,10 +43,15 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     planner = make_planner(cfg)
     goal = None if st.get("goal") is None else (float(st.goal[0]), float(st.goal[1]))
     rcfg = ReplayConfig(
-        scan_topic=str(st.scan_topic), odom_topic=str(st.odom_topic),
-        goal_topic=str(st.goal_topic) if st.get("goal_topic") else None, goal=goal,
-        reference_topic=str(st.reference_topic), scan_rate=str(st.scan_rate), scan_timeout=float(st.scan_timeout),
-        odom_timeout=float(st.odom_timeout), odom_jump=float(st.odom_jump),
+        scan_topic=str(st.scan_topic),
+        odom_topic=str(st.odom_topic),
+        goal_topic=str(st.goal_topic) if st.get("goal_topic") else None,
+        goal=goal,
+        reference_topic=str(st.reference_topic),
+        scan_rate=str(st.scan_rate),
+        scan_timeout=float(st.scan_timeout),
+        odom_timeout=float(st.odom_timeout),
+        odom_jump=float(st.odom_jump),
     )
     out_bag = run_dir / str(st.out_bag)
     if out_bag.exists():
@@ -55,6 +60,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     write_summary(summary, run_dir / "replay.json")
     dv, dw = summary["max_abs_dv"], summary["max_abs_dw"]
     cmp = "" if dv is None else f"; vs the bag's /cmd_vel: max |dv| {dv:.2g} m/s, max |dw| {dw:.2g} rad/s"
-    print(f"replay: {summary['steps']} steps, modes {summary['modes']}, stops {summary['stops']}{cmp} -> {run_dir}",
-          flush=True)
+    print(
+        f"replay: {summary['steps']} steps, modes {summary['modes']}, stops {summary['stops']}{cmp} -> {run_dir}",
+        flush=True,
+    )
     return summary

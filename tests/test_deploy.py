@@ -378,3 +378,46 @@ def test_a_raising_controller_stops_the_robot(torch_planner):
     planner.controller.forward = boom
     c = planner.step(np.full(360, 2.0, np.float32), 0.0, (0, 0, 0), (0, 0), (1, 0))
     assert (c.v, c.w, c.mode) == (0.0, 0.0, "stop") and "network exploded" in c.reason
+
+
+# --- the stages through the CLI's config --------------------------------------------------------------------
+
+
+def _compose(*overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    from dugmr.cli import CONF_DIR
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+def test_export_record_replay_stages(tmp_path, monkeypatch):
+    """``stage=export``, ``stage=record`` (mcap) and ``stage=replay`` (ONNX, and a classical controller)."""
+    from dugmr.cli import run_stage
+
+    monkeypatch.chdir(RUN.parents[1])  # conf/controller/dugm_r.yaml names checkpoints/dugm relative to the root
+    exp = tmp_path / "exp"
+    m = run_stage(_compose("stage=export", f"run_dir={exp}", f"stage.checkpoint={RUN}", "stage.check_samples=4"))
+    assert (exp / "onnx" / "manifest.json").is_file() and set(m["networks"]) == {"nominal", "recovery", "rvf"}
+    rec = tmp_path / "rec"
+    r = run_stage(_compose("stage=record", f"run_dir={rec}", "stage.max_steps=12", "stage.storage=mcap", "seed=3"))
+    assert r["episodes"][0]["steps"] == 12 and (rec / "record.json").is_file()
+    rep = tmp_path / "rep"
+    s = run_stage(
+        _compose(
+            "stage=replay",
+            f"run_dir={rep}",
+            f"stage.bag={rec / 'bag_0'}",
+            "stage.backend=onnx",
+            f"stage.bundle={exp / 'onnx'}",
+        )
+    )
+    assert s["compared_steps"] == 12 and s["max_abs_dv"] <= V_TOL and s["max_abs_dw"] <= W_TOL
+    assert (rep / "replay.json").is_file() and (rep / "replay.png").is_file() and (rep / "replay_bag").is_dir()
+    dwa = run_stage(
+        _compose("stage=replay", "controller=dwa", f"run_dir={tmp_path / 'dwa'}", f"stage.bag={rec / 'bag_0'}")
+    )
+    assert dwa["steps"] == 12 and dwa["modes"] == {"nominal": 12} and dwa["max_abs_dw"] > 0  # another controller
+    with pytest.raises(ValueError, match="stage.bag"):
+        run_stage(_compose("stage=replay", f"run_dir={tmp_path / 'none'}"))

@@ -186,8 +186,6 @@ class LocalPlanner:
 
         cls_ = controller_class(node)
         req = env_requirements(cls_, node, cfg)
-        if req["observation"] != "none" and req["observation_config"] is None:
-            req["observation_config"] = None
         base: Any = cfg
         ck = node.get("checkpoint")
         if ck and Path(str(ck)).is_file():

@@ -22,6 +22,7 @@ def generate_launch_description() -> LaunchDescription:
         "lookahead": "1.5",
         "twist_stamped": "false",
         "threads": "1",
+        "scan_period": "0.2",  # the LDS-01's 5 Hz; 0: the control step (a 10 Hz LiDAR)
     }
     decls = [DeclareLaunchArgument(k, default_value=v) for k, v in args.items()]
     params = []

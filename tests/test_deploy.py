@@ -241,15 +241,25 @@ def test_a_5hz_log_is_refused_unless_held(sqlite_bag, torch_planner, tmp_path):
     slow = _copy(path, tmp_path / "slow", keep_scan=lambda i: i % 2 == 0)
     with pytest.raises(ConfigError, match=r"5\.0 Hz.*scan_rate=hold"):
         replay(slow, torch_planner)
+    from dugmr.perception import TrackerCore
+
     calls = []
-    step = torch_planner.tracker.core.step
-    torch_planner.tracker.core.step = lambda *a, **k: calls.append(1) or step(*a, **k)
+    step = TrackerCore.step
+
+    def counted(self, *a, **k):
+        calls.append(self.cfg.dt)
+        return step(self, *a, **k)
+
+    TrackerCore.step = counted
     try:
         s = replay(slow, torch_planner, ReplayConfig(scan_rate="hold"))
     finally:
-        del torch_planner.tracker.core.step
+        TrackerCore.step = step
     n_scans = (rec["steps"] + 1) // 2
-    assert s["steps"] == 2 * n_scans - 1 and len(calls) == n_scans  # the tracker steps once per scan
+    assert s["steps"] == 2 * n_scans - 1 and len(calls) == n_scans  # the tracker steps once per scan...
+    assert calls == pytest.approx([0.2] * n_scans)  # ... by the scan period
+    replay(path, torch_planner)  # a 10 Hz bag again: back to the control step
+    assert torch_planner.tracker.cfg.dt == pytest.approx(0.1)
     assert s["modes"].get("stop", 0) == 0 and s["timing"]["rate_hz"] == pytest.approx(5.0)
 
 

@@ -7,7 +7,7 @@ at the control rate (10 Hz). A tick
   there is no odometry or goal, or when the planner stops (non-finite data, a raising controller);
 - otherwise runs :meth:`LocalPlanner.step <dugmr.deploy.planner.LocalPlanner.step>` on the newest scan. A
   scan that already drove a step (a 5 Hz LDS-01 under the 10 Hz loop) is reused with ``new_scan=False``:
-  the tracker steps once per scan.
+  the tracker steps once per scan (give it the scan period with ``LocalPlanner.set_scan_period``).
 
 With a Nav2 path the local goal is the point ``lookahead`` m (1.5, the simulator planner's look-ahead) along
 the path past the point nearest the robot, recomputed each tick from the current odometry.

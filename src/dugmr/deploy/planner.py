@@ -213,6 +213,20 @@ class LocalPlanner:
         self._fresh = True
         self._tracks = None
 
+    def set_scan_period(self, period: float | None) -> None:
+        """Step the tracker's Kalman filter by ``period`` s per scan (``None``: the control step, as in
+        training). A LiDAR slower than the control loop (the LDS-01's 5 Hz under the 10 Hz loop) gives one
+        tracker step per scan; with the training ``dt`` its track velocities would be off by the ratio."""
+        if self.tracker is None:
+            return
+        period = float(self.env_cfg.dt if period is None else period)
+        if abs(period - self.tracker.cfg.dt) < 1e-9:
+            return
+        from dugmr.perception import tracker_config
+
+        self.tracker = Tracker(tracker_config(self.tracker.cfg, dt=period))
+        self.reset_perception()
+
     def stale(self, now: float) -> bool:
         """Whether the newest scan (stamp of the last :meth:`step`) is older than ``scan_timeout`` at ``now``."""
         return self.last_scan_stamp is None or now - self.last_scan_stamp > self.scan_timeout

@@ -14,7 +14,8 @@ What real logs contain, and what is done about it:
     scan rate           one control step per scan when the median scan period is within 25 % of the control
                         step (jitter is fine); otherwise refused with the rate found, unless
                         ``scan_rate="hold"``: a step every ``dt``, each using the newest scan (the tracker
-                        steps once per scan), as the ROS node does with a 5 Hz LDS-01
+                        steps once per scan, its Kalman step the median scan period), as the ROS node
+                        does with a 5 Hz LDS-01
     missing messages    a scan older than ``scan_timeout`` at a step, or no odometry within
                         ``odom_timeout`` before it, gives a stop for that step; a gap between scans longer
                         than ``scan_timeout`` restarts the tracker (its constant-velocity model assumes one
@@ -92,7 +93,7 @@ def control_steps(scan_t: list[int], dt: float, cfg: ReplayConfig) -> tuple[list
             "expect one scan per step. Record at the control rate, or set stage.scan_rate=hold to step every dt "
             "on the newest scan (as the ROS node does)"
         )
-    timing["mode"] = "hold: a step every dt on the newest scan"
+    timing["mode"] = "hold: a step every dt on the newest scan, the tracker stepped by the scan period"
     dt_ns = int(round(dt * 1e9))
     steps, last = [], -1
     for t in range(scan_t[0], scan_t[-1] + 1, dt_ns):
@@ -148,6 +149,8 @@ def replay(
     events: list[str] = []
     series: dict[str, list[float]] = {k: [] for k in ("t", "v", "w", "risk", "recovery", "stop", "ref_v", "ref_w")}
     modes: dict[str, int] = {}
+    hold = timing.get("mode", "").startswith("hold")
+    planner.set_scan_period(timing["period_median_s"] if hold else None)
     planner.reset()
     planner.stops = {}
     last_odom_i, last_pose, reset_at = -1, None, -1

@@ -9,7 +9,8 @@ only converts messages. Run it with ``ros2 launch launch/dugmr_turtlebot3.launch
 ``python -m dugmr.ros.node --ros-args -p bundle:=<onnx dir>``.
 
 Parameters: ``run`` (a DUGM-R run directory, torch networks), ``bundle`` (an ONNX bundle; preferred on the
-robot), ``rate`` (Hz), ``scan_timeout`` (s), ``lookahead`` (m), ``twist_stamped`` (bool), ``threads`` (torch).
+robot), ``rate`` (Hz), ``scan_timeout`` (s), ``lookahead`` (m), ``twist_stamped`` (bool), ``threads`` (torch),
+``scan_period`` (s per LiDAR scan, the tracker's Kalman step: 0.2 for the 5 Hz LDS-01; 0: the control step).
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class LocalPlannerNode(Node):
             "twist_stamped": False,
             "threads": 1,
             "nan_beams": "stop",
+            "scan_period": 0.2,
         }
         for k, v in p.items():
             self.declare_parameter(k, v)
@@ -59,6 +61,7 @@ class LocalPlannerNode(Node):
         bundle = str(get("bundle"))
         bundle = "" if bundle in ("", "none") else bundle
         planner = LocalPlanner.from_bundle(bundle, **kw) if bundle else LocalPlanner.from_run(get("run"), **kw)
+        planner.set_scan_period(float(get("scan_period")) or None)  # 0: the control step
         self.loop = ControlLoop(planner, lookahead=float(get("lookahead")))
         self.stamped = bool(get("twist_stamped"))
         self.cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist, "cmd_vel", 10)

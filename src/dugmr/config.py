@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
@@ -20,12 +22,15 @@ class ConfigError(ValueError):
     """A configuration value is missing, unknown or out of its allowed range."""
 
 
-def check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False) -> None:
-    """Raise :class:`ConfigError` naming ``name`` when ``value`` is outside ``[lo, hi]`` (or ``(lo, hi]``)."""
-    bad = not math.isfinite(value) or value > hi or (value <= lo if lo_open else value < lo)
+def check_range(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> None:
+    """Raise :class:`ConfigError` naming ``name`` when ``value`` is outside ``[lo, hi]`` (``(`` / ``)`` for an
+    open end)."""
+    bad = (
+        not math.isfinite(value) or (value >= hi if hi_open else value > hi) or (value <= lo if lo_open else value < lo)
+    )
     if bad:
-        left = "(" if lo_open else "["
-        raise ConfigError(f"{name}={value!r} is outside the allowed range {left}{lo}, {hi}]")
+        left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+        raise ConfigError(f"{name}={value!r} is outside the allowed range {left}{lo}, {hi}{right}")
 
 
 def check_interval(name: str, pair: tuple[float, float] | list[float], lo: float, hi: float) -> None:
@@ -41,15 +46,18 @@ def check_interval(name: str, pair: tuple[float, float] | list[float], lo: float
 def from_dict(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") -> T:
     """Build dataclass ``cls`` from a mapping, recursing into nested dataclasses.
 
-    Unknown keys raise :class:`ConfigError` naming the key and the allowed ones, so a typo in a Hydra
-    override never silently falls back to a default. Lists become tuples where the field is a tuple.
+    Unknown keys raise :class:`ConfigError` naming the key (with ``prefix``, e.g. ``stage.ppo.lrr``) and the
+    allowed ones, so a typo in a Hydra override never silently falls back to a default. Lists become tuples
+    where the field is a tuple. A value is checked against the type of the field's default, or, where the
+    field is annotated as a union (``float | None``, ``str | float``), against each member in turn.
     """
     data = dict(data or {})
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        where = prefix or cls.__name__
-        raise ConfigError(f"unknown field(s) {unknown} in {where}; allowed: {sorted(fields)}")
+        where = prefix.rstrip(".") or cls.__name__
+        raise ConfigError(f"unknown field(s) {[f'{prefix}{k}' for k in unknown]} in {where}; allowed: {sorted(fields)}")
+    hints = _type_hints(cls)
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
         f = fields[name]
@@ -60,8 +68,41 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None, prefix: str = "") ->
                 raise ConfigError(f"{where} must be a mapping of its fields, got {value!r}")
             kwargs[name] = from_dict(type(default), value, prefix=f"{where}.")
         else:
-            kwargs[name] = _check_type(where, value, default)
+            kwargs[name] = _check_union(where, value, default, hints.get(name))
     return cls(**kwargs)
+
+
+def _type_hints(cls: type) -> dict[str, Any]:
+    """The evaluated field annotations of ``cls``; {} where one names a type only imported for type checking."""
+    try:
+        return typing.get_type_hints(cls)
+    except (NameError, TypeError):
+        return {}
+
+
+# A value of each type a union member may name, for :func:`_check_type` (which reads the type off a default).
+_SAMPLES: dict[Any, Any] = {bool: False, int: 0, float: 0.0, str: "", tuple: ()}
+_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a string", tuple: "a list"}
+
+
+def _check_union(where: str, value: Any, default: Any, hint: Any) -> Any:
+    """``value`` checked against the members of a union annotation ``hint``, else against ``default``'s type."""
+    if typing.get_origin(hint) not in (typing.Union, types.UnionType):
+        return _check_type(where, value, default)
+    kinds = [typing.get_origin(m) or m for m in typing.get_args(hint)]
+    if any(k is not type(None) and k not in _SAMPLES for k in kinds):
+        return value  # a member this toolkit has no check for (e.g. a Literal): the dataclass checks it
+    if value is None and type(None) in kinds:
+        return None
+    if value is not None:
+        for k in kinds:
+            if k is not type(None):
+                try:
+                    return _check_type(where, value, _SAMPLES[k])
+                except ConfigError:
+                    continue
+    names = [_NAMES.get(k, "null") for k in kinds]
+    raise ConfigError(f"{where} must be {' or '.join(names)}, got {value!r}")
 
 
 def _check_type(where: str, value: Any, default: Any) -> Any:

@@ -8,8 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -54,9 +52,8 @@ def test_unknown_stage_field_fails_loudly(tmp_path):
     assert not (tmp_path / "checkpoints").exists()  # nothing trained
 
 
-@pytest.mark.xfail(strict=True, reason="stage nodes are not validated yet (architecture issue, part 5)")
 def test_added_unknown_stage_field_fails_loudly(tmp_path):
-    # Added with Hydra's "+" the unknown field gets past Hydra; only the stage could refuse it, and none does.
+    # Added with Hydra's "+" the unknown field gets past Hydra; the stage's schema refuses it at dispatch.
     proc = _cli(
         tmp_path,
         "+stage.not_a_field=5",
@@ -66,7 +63,8 @@ def test_added_unknown_stage_field_fails_loudly(tmp_path):
         env={**os.environ, "WANDB_MODE": "disabled"},
     )
     assert proc.returncode != 0
-    assert "not_a_field" in proc.stderr
+    assert "stage.not_a_field" in proc.stderr
+    assert not (tmp_path / "demo.json").exists() and not (tmp_path / "episode.gif").exists()
 
 
 def test_env_out_of_range_fails_loudly(tmp_path):

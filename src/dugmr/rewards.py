@@ -123,14 +123,14 @@ class RecoveryRewardConfig:
     reg_action: float = -0.005
     reg_change: float = -0.01
 
-    def validate(self) -> None:
+    def validate(self, prefix: str = "stage.reward.") -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if not math.isfinite(v):
-                raise ConfigError(f"stage.reward.{f.name}={v!r} must be finite")
+                raise ConfigError(f"{prefix}{f.name}={v!r} must be finite")
         for name in ("clearance_range", "forward_range"):
-            check_range(f"stage.reward.{name}", getattr(self, name), 0.0, 10.0, lo_open=True)
-        check_range("stage.reward.alpha", self.alpha, 0.0, 1e3)
+            check_range(f"{prefix}{name}", getattr(self, name), 0.0, 10.0, lo_open=True)
+        check_range(f"{prefix}alpha", self.alpha, 0.0, 1e3)
 
 
 def recovery_risk(score_before: torch.Tensor, score_after: torch.Tensor, cfg: RecoveryRewardConfig) -> torch.Tensor:
@@ -169,7 +169,5 @@ def recovery_forward(clearance_after: torch.Tensor, v: torch.Tensor, cfg: Recove
 def recovery_regularization(action: torch.Tensor, previous: torch.Tensor, cfg: RecoveryRewardConfig) -> torch.Tensor:
     """Eq. recovery-regularization on normalized actions: ``-0.01 - 0.005 |a_t|^2 - 0.01 |a_t - a_{t-1}|^2``."""
     return (
-        cfg.reg_const
-        + cfg.reg_action * action.square().sum(-1)
-        + cfg.reg_change * (action - previous).square().sum(-1)
+        cfg.reg_const + cfg.reg_action * action.square().sum(-1) + cfg.reg_change * (action - previous).square().sum(-1)
     )

@@ -123,7 +123,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     # Candidates and the choice
     table = candidate_table(score, label, weight, episode, ttc, dt, missed=str(st.missed_events))
     cons = {"min_recall": float(st.min_recall), "max_fpr": float(st.max_fpr), "min_warning_s": float(st.min_warning_s)}
-    level = str(st.get("recall_level", "step"))
+    level = str(st.recall_level)  # no fallback: conf/stage/calibrate.yaml (event) is the one default
     pick = choose(table, **cons, recall_level=level)
     ratio = float(st.return_ratio)
     out: dict[str, Any] = {

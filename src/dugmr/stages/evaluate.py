@@ -300,7 +300,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir = Path(str(cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-    torch.set_num_threads(int(st.get("num_threads", 2)))
+    torch.set_num_threads(int(st.num_threads))
     seed_everything(int(cfg.seed))
 
     req = env_requirements(cls, node, cfg)
@@ -321,8 +321,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     )
 
     records: list[dict[str, Any]] = []
-    save_traj = bool(st.get("save_trajectories", True))
-    stride = int(st.get("trajectory_stride", 5))
+    save_traj = bool(st.save_trajectories)
+    stride = int(st.trajectory_stride)
     parts: list[dict[str, Any]] | None = [] if save_traj else None
     part_records: list[dict[str, Any]] = []
     t0 = time.perf_counter()
@@ -350,9 +350,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                 seed,
                 int(bm.max_steps) + 1,
                 world_tasks,
-                progress_every=int(st.get("progress_every", 0)) if st.get("progress", True) else 0,
+                progress_every=int(st.progress_every) if st.progress else 0,
                 label=f" [seed {eval_seed}, batch {j + 1}/{len(chunks)}]",
-                near_ped_distance=float(st.get("near_ped_distance", NEAR_PED_DISTANCE)),
+                near_ped_distance=float(st.near_ped_distance),
                 trajectories=traj,
                 trajectory_stride=stride,
                 world_seed=None if world_tasks else int(bm.world_seed),

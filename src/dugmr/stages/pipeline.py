@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from dugmr.cli import CONF_DIR
 from dugmr.stages import evaluate
+from dugmr.stages.schema import check_node, check_stage
 
 # A stage is done when this file exists in run_dir (the collector, trainer and calibrator are resumable and
 # cheap to call again: they finish at once when their work is complete).
@@ -79,17 +80,32 @@ def evaluation_configs(cfg: DictConfig, run_dir: Path) -> list[tuple[str, DictCo
     return out
 
 
+def check_stages(cfg: DictConfig, run_dir: Path) -> None:
+    """Every stage node the pipeline will run passes its schema (``dugmr.stages.schema``), named as it is
+    overridden (``pipeline.stages.<name>.<field>``): a bad value in the last stage fails before the first
+    one trains."""
+    pl = cfg.pipeline
+    unknown = [s for s in pl.order if s != "evaluate" and s not in pl.stages]
+    if unknown:
+        raise ValueError(f"pipeline.order names {unknown}, which pipeline.stages does not define ({list(pl.stages)})")
+    for name in pl.order:
+        if name == "evaluate":
+            for _, sub in evaluation_configs(cfg, run_dir):
+                check_stage(sub)  # conf/stage/evaluate.yaml as the evaluation runs it
+        else:
+            node = OmegaConf.to_container(pl.stages[name], resolve=True)
+            check_node(node, prefix=f"pipeline.stages.{name}.")  # type: ignore[arg-type]
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     pl = cfg.get("pipeline")
     if pl is None or "order" not in pl:
         raise ValueError("stage=pipeline needs pipeline=<name> (conf/pipeline/, e.g. pipeline=dugm_r)")
     run_dir = Path(str(cfg.resume or cfg.run_dir))
+    check_stages(cfg, run_dir)  # before anything is written
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "pipeline.yaml", resolve=True)
     skip = bool(cfg.stage.get("skip_done", True))
-    unknown = [s for s in pl.order if s != "evaluate" and s not in pl.stages]
-    if unknown:
-        raise ValueError(f"pipeline.order names {unknown}, which pipeline.stages does not define ({list(pl.stages)})")
     print(f"pipeline {pl.name}: {' -> '.join(pl.order)} in {run_dir}", flush=True)
     results: dict[str, Any] = {}
     for name in pl.order:

@@ -18,6 +18,10 @@ defaults:
   - optional experiment_stage@_global_: ${experiment}_${stage}
 
 seed: 0
+# The procedural validation set (disjoint from the training seeds 0.. by convention): the one place of this
+# seed. stage.eval.seed of the nominal and recovery stages and benchmark=procedural's world_seed interpolate
+# it; the scripts read it with dugmr.cli.root_setting("validation_seed").
+validation_seed: 10007
 device: cpu
 # Where a stage writes its artifacts. Hydra's own run dir (names its overrides) is the default.
 run_dir: ${hydra:runtime.output_dir}

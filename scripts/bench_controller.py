@@ -116,12 +116,14 @@ def bench_dugm_r(run: Path, steps: int, warmup: int, seed: int) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from dugmr.cli import root_setting  # conf/config.yaml: the one definition of the validation seed
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controllers", nargs="+", default=["stop", "dwa", "mppi", "orca"])
     p.add_argument("--batch", nargs="+", type=int, default=[1, 16])
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--seed", type=int, default=10007)
+    p.add_argument("--seed", type=int, default=root_setting("validation_seed"))
     p.add_argument("--set", nargs="*", default=[], help="controller.field=value, e.g. mppi.batch_size=500")
     p.add_argument("--json", type=Path, default=None, help="also write the rows to this JSON file")
     p.add_argument("--dugm-r", type=Path, default=None, help="a DUGM-R artifact directory: live latency at B = 1")

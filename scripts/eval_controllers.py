@@ -1,7 +1,7 @@
 """SR / CR / TR and mean successful speed of the classical controllers on the procedural validation set.
 
 The task set is the one the nominal stage validates on (``conf/stage/nominal.yaml`` eval): the first episode of
-each of ``--envs`` environments of ``make_env(envs, seed=10007, tracks=True)`` with the env defaults
+each of ``--envs`` environments of ``make_env(envs, seed=validation_seed, tracks=True)`` with the env defaults
 (``max_steps`` 600). Environments that finish keep stepping with their outcome frozen (their controller state
 is reset) until all are done or ``--max-steps`` steps have passed; an episode still running then is a timeout.
 
@@ -78,10 +78,12 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from dugmr.cli import root_setting  # conf/config.yaml: the one definition of the validation seed
+
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--controllers", nargs="+", default=["dwa", "mppi", "orca", "stop"])
     p.add_argument("--envs", type=int, default=64)
-    p.add_argument("--seed", type=int, default=10007)
+    p.add_argument("--seed", type=int, default=root_setting("validation_seed"))
     p.add_argument("--max-steps", type=int, default=600)
     p.add_argument("--set", nargs="*", default=[], help="controller.field=value overrides, e.g. mppi.batch_size=500")
     p.add_argument("--json", type=Path, default=None, help="also write the results to this JSON file")

@@ -176,12 +176,19 @@ def draw(ax, res: dict, slot: int, title: str, coloured: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from dugmr.cli import root_setting  # conf/config.yaml: the one definition of the validation seed
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", default=str(ROOT / "checkpoints" / "dugm"), help="directory with the four artifacts")
     ap.add_argument("--benchmark", default="procedural", help="procedural | clinical")
     ap.add_argument("--task", type=int, default=None, help="the task (procedural: env slot) to draw")
     ap.add_argument("--episodes", type=int, default=64, help="procedural: the batch (benchmark.episodes)")
-    ap.add_argument("--seed", type=int, default=10007, help="procedural: the task set's seed (the validation set)")
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=root_setting("validation_seed"),
+        help="procedural: the task set's seed (the validation set)",
+    )
     ap.add_argument("--max-steps", type=int, default=None, help="default: the benchmark's (600 / 2000)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument(  # runs/ by default: the committed figure is regenerated only when asked

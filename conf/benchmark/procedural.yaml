@@ -1,6 +1,6 @@
 # The procedural validation set of the nominal stage (stage.eval there): the first episode of each of
-# 64 environments of the training generator after seeding with 10007. Not held out from the training
-# distribution (only from its seeds): use it to compare with the nominal stage's eval/* numbers.
+# 64 environments of the training generator after seeding with validation_seed (conf/config.yaml). Not
+# held out from the training distribution (only from its seeds): compare it with the nominal stage's eval/*.
 name: procedural
 kind: procedural
 world_file: null
@@ -11,6 +11,6 @@ densities: [procedural]
 tasks: null                   # must stay null: choose fewer episodes with `episodes` (a smaller batch)
 tasks_per_density: null
 episodes: 64                  # = the nominal stage's eval.episodes
-world_seed: 10007             # which worlds: the env's seed before the reset that draws them (the validation set)
+world_seed: ${validation_seed}  # which worlds: the env's seed before the reset that draws them (the validation set)
 seeds: [0, 1, 2]              # evaluation seeds: the noise stream after that reset (the worlds stay fixed)
 batch_size: null              # must stay null (one batch of `episodes` envs) to reproduce the nominal eval set

@@ -29,7 +29,7 @@ ppo:
 eval:
   every: 20                   # updates between validation runs (also once at the end)
   episodes: 64                # fixed procedural validation tasks, one per environment
-  seed: 10007                 # the validation set (disjoint from training seeds by convention)
+  seed: ${validation_seed}    # the validation set (conf/config.yaml; disjoint from training seeds by convention)
   max_steps: ${env.max_steps}
   final: true                 # also validate after the last update
 checkpoint:

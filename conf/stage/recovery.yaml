@@ -51,7 +51,7 @@ ppo:                                  # as the nominal stage except where noted 
 eval:
   every: 20                           # updates between validations of the switching controller
   episodes: 64                        # the nominal stage's fixed procedural validation tasks
-  seed: 10007
+  seed: ${validation_seed}            # the nominal stage's validation set (conf/config.yaml)
   max_steps: ${env.max_steps}
   baseline: true                      # also validate the nominal policy alone once, at the start
   final: true

@@ -18,6 +18,6 @@ episodes_per_shard: 256         # our choice: one shard ~ 256 episodes; the unit
 neg_fraction: 0.1
 val_fraction: 0.2               # our choice: share of episodes in the validation split (by episode id)
 split_seed: ${seed}             # seeds the episode split and the negative draws (hashes of id and step)
-env_seed: 100_000               # shard k resets the env with env_seed + k (apart from training seeds 0.. and 10007)
+env_seed: 100_000               # shard k resets the env with env_seed + k (apart from training seeds 0.. and validation_seed)
 num_threads: 2
 progress: true

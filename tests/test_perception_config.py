@@ -14,6 +14,7 @@ from torchrl.envs import TransformedEnv
 from dugmr import make_env
 from dugmr.config import ConfigError
 from dugmr.perception import Tracker, TrackerConfig, tracker_config
+from dugmr.perception.config import ENV_FIELDS
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "perception"
 
@@ -27,8 +28,21 @@ def _lists(x):
 
 
 def test_yaml_equals_dataclass_defaults():
+    # every field but the env's (ENV_FIELDS: make_env fills them in from env.lidar and env.dt)
     on_disk = yaml.safe_load((CONF / "tracker.yaml").read_text())
-    assert on_disk == _lists(dataclasses.asdict(TrackerConfig()))
+    defaults = _lists(dataclasses.asdict(TrackerConfig()))
+    assert on_disk == {k: v for k, v in defaults.items() if k not in ENV_FIELDS}
+    assert set(ENV_FIELDS) <= set(defaults)
+
+
+def test_the_env_fields_come_from_the_env():
+    env = make_env(1, observation="dugm", config={"dt": 0.05, "lidar": {"num_beams": 180, "range_max": 6.0}})
+    tracker = env.transform[0]
+    assert (tracker.cfg.num_beams, tracker.cfg.range_max, tracker.cfg.dt) == (180, 6.0, 0.05)
+    # a saved run config that still carries them: equal values pass, a different one is refused by name
+    make_env(1, observation="dugm", tracker_config={"num_beams": 360, "range_max": 8.0, "dt": 0.1})
+    with pytest.raises(ConfigError, match=r"perception\.dt=0\.2 differs from env\.dt=0\.1"):
+        make_env(1, observation="dugm", tracker_config={"dt": 0.2})
 
 
 def _merged(base, over):

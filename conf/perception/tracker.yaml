@@ -1,13 +1,12 @@
 # LiDAR tracker (dugmr.perception.Tracker): every field of dugmr.perception.config.TrackerConfig, with its
-# default. Each value is validated on load (a wrong name or range fails with the field's name); the
-# docstrings in src/dugmr/perception/config.py and docs/tracking.md give the reason for each value (the noise
-# values were tuned with scripts/eval_tracking.py). tests/test_perception_config.py keeps this file equal to
-# the dataclass defaults. Build with dugmr.perception.tracker_config(OmegaConf.to_container(cfg.perception)).
+# default, except num_beams, range_max and dt (perception.config.ENV_FIELDS): those are the env's
+# (env.lidar.num_beams, env.lidar.range_max, env.dt), filled in when make_env builds the tracker. Each value is
+# validated on load (a wrong name or range fails with the field's name); the docstrings in
+# src/dugmr/perception/config.py and docs/tracking.md give the reason for each value (the noise values were
+# tuned with scripts/eval_tracking.py). tests/test_perception_config.py keeps this file equal to the dataclass
+# defaults. Build with dugmr.envs.make_tracker(env_cfg, OmegaConf.to_container(cfg.perception)).
 max_tracks: 16
 max_clusters: 24
-num_beams: 360
-range_max: 8.0
-dt: 0.1
 backend: auto
 # track each scan on a second core while the simulator casts the next ones (same results; see config.py)
 overlap: true

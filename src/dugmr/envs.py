@@ -9,11 +9,12 @@ from typing import Any
 import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
-from dugmr.config import from_dict
+from dugmr.config import ConfigError, from_dict
 from dugmr.observations import OBSERVATIONS
 from dugmr.observations.config import ObservationConfig
 from dugmr.perception import Tracker
 from dugmr.perception import tracker_config as make_tracker_config
+from dugmr.perception.config import ENV_FIELDS
 from dugmr.sim.config import EnvConfig
 from dugmr.sim.env import NavEnv
 
@@ -71,11 +72,21 @@ def make_env(
 
 
 def make_tracker(env_cfg: EnvConfig, tracker_config: Any = None) -> Any:
-    """A :class:`~dugmr.perception.Tracker` matched to the env's LiDAR and control step."""
-    tcfg = make_tracker_config(
-        tracker_config, num_beams=env_cfg.lidar.num_beams, range_max=env_cfg.lidar.range_max, dt=env_cfg.dt
-    )
-    return Tracker(tcfg)
+    """A :class:`~dugmr.perception.Tracker` matched to the env's LiDAR and control step.
+
+    ``num_beams``, ``range_max`` and ``dt`` (``perception.config.ENV_FIELDS``) are the env's; a mapping that
+    sets one of them (a run config saved before they left ``conf/perception/``) must agree with the env.
+    """
+    from_env = {"num_beams": env_cfg.lidar.num_beams, "range_max": env_cfg.lidar.range_max, "dt": env_cfg.dt}
+    if isinstance(tracker_config, Mapping):
+        where = {"num_beams": "env.lidar.num_beams", "range_max": "env.lidar.range_max", "dt": "env.dt"}
+        for k in ENV_FIELDS:
+            if k in tracker_config and tracker_config[k] != from_env[k]:
+                raise ConfigError(
+                    f"perception.{k}={tracker_config[k]!r} differs from {where[k]}={from_env[k]!r}: the tracker "
+                    f"takes it from the env; drop perception.{k}"
+                )
+    return Tracker(make_tracker_config(tracker_config, **from_env))
 
 
 def observation_transforms(

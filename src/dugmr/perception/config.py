@@ -17,6 +17,11 @@ from typing import Any, Literal
 
 from dugmr.config import ConfigError, check_range, from_dict
 
+# TrackerConfig fields that describe the sensor and the control step, not the tracker: make_env fills them in
+# from the env it attaches the tracker to (dugmr.envs.make_tracker), so conf/perception/ does not set them and
+# a config that does must agree with the env. They keep their defaults here for a tracker built by hand.
+ENV_FIELDS = ("num_beams", "range_max", "dt")
+
 
 @dataclass
 class ClusterConfig:

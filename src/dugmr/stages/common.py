@@ -42,9 +42,23 @@ def config_hash(
 
     Two runs with the same hash produce observations of the same meaning and networks of the same shape; a
     stage that loads another's artifact compares this hash.
+
+    The tracker's ``num_beams``, ``range_max`` and ``dt`` are the env's (``perception.config.ENV_FIELDS``):
+    ``conf/perception/`` no longer sets them, and the perception part is hashed with the env's values under
+    those names, whether or not the config has them. That is the form the hash had when the YAML copied them
+    (the committed ``checkpoints/`` store it), and a stray ``perception.dt`` cannot change the hash.
     """
     c = resolved(cfg)
     part = {k: c.get(k) for k in keys if c.get(k) is not None}
+    env, perception = c.get("env"), part.get("perception")
+    if isinstance(perception, dict) and isinstance(env, dict) and isinstance(env.get("lidar"), dict):
+        lidar = env["lidar"]
+        part["perception"] = {
+            **perception,
+            "num_beams": lidar.get("num_beams"),
+            "range_max": lidar.get("range_max"),
+            "dt": env.get("dt"),
+        }
     return hashlib.sha256(json.dumps(part, sort_keys=True).encode()).hexdigest()
 
 

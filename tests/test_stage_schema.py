@@ -161,7 +161,8 @@ def test_the_good_values_next_to_the_bounds_pass(tmp_path):
     check_node(OmegaConf.to_container(_compose(tmp_path, "stage=nominal", *ok).stage, resolve=True))
     ok = ["stage.min_recall=1", "stage.max_fpr=0", "stage.min_warning_s=0", "stage.return_ratio=1"]
     check_node(OmegaConf.to_container(_compose(tmp_path, "stage=calibrate", *ok).stage, resolve=True))
-    check_node(OmegaConf.to_container(_compose(tmp_path, "stage=rvf_train", "stage.pos_weight=3").stage, resolve=True))
+    ok = ["stage.pos_weight=3", "stage.lr=0"]  # lr 0: test_rvf_stages' early-stopping check runs with it
+    check_node(OmegaConf.to_container(_compose(tmp_path, "stage=rvf_train", *ok).stage, resolve=True))
 
 
 def test_a_node_of_another_target_is_not_checked():

@@ -329,7 +329,7 @@ class RVFTrainStage:
             check_range(f"{p}pos_weight", self.pos_weight, 0.0, 1e9, lo_open=True)
         check_int(f"{p}init_seed_offset", self.init_seed_offset, 0, 2**31 - 1)
         check_int(f"{p}batch_size", self.batch_size, 1, MAX_COUNT)
-        check_range(f"{p}lr", self.lr, 0.0, 1.0, lo_open=True)
+        check_range(f"{p}lr", self.lr, 0.0, 1.0)  # 0: the initial weights stay (an early-stopping check)
         check_range(f"{p}weight_decay", self.weight_decay, 0.0, 1.0)
         check_range(f"{p}max_grad_norm", self.max_grad_norm, 0.0, 1e6)
         check_int(f"{p}max_epochs", self.max_epochs, 1, 1_000_000)

@@ -55,7 +55,7 @@ def check_nonempty(name: str, value: str) -> None:
 
 @dataclass
 class PPOConfig:
-    """``stage.ppo`` of the recovery stage (the nominal stage adds ``clip_value``)."""
+    """``stage.ppo`` of the recovery stage (the nominal stage changes some defaults)."""
 
     lr: float = 3.0e-4
     anneal_lr: bool = True
@@ -65,6 +65,7 @@ class PPOConfig:
     entropy_coef: float = 0.001
     critic_coef: float = 0.5
     loss_critic_type: str = "l2"
+    clip_value: float | None = None  # ClipPPOLoss's value clipping; null = off
     epochs: int = 4
     minibatch_size: int = 256
     max_grad_norm: float = 0.5
@@ -85,6 +86,8 @@ class PPOConfig:
         check_range(f"{p}max_grad_norm", self.max_grad_norm, 0.0, 1e6, lo_open=True)
         check_range(f"{p}reward_scale", self.reward_scale, 0.0, 1e6, lo_open=True)
         check_range(f"{p}adam_eps", self.adam_eps, 0.0, 1.0, lo_open=True)
+        if self.clip_value is not None:
+            check_range(f"{p}clip_value", self.clip_value, 0.0, 1e6, lo_open=True)
 
 
 @dataclass
@@ -93,15 +96,9 @@ class NominalPPOConfig(PPOConfig):
 
     lr: float = 5.0e-4
     entropy_coef: float = 0.0005
-    clip_value: float | None = None  # ClipPPOLoss's value clipping; null = off
     epochs: int = 3
     minibatch_size: int = 512
     reward_scale: float = 0.1
-
-    def validate(self, p: str) -> None:
-        super().validate(p)
-        if self.clip_value is not None:
-            check_range(f"{p}clip_value", self.clip_value, 0.0, 1e6, lo_open=True)
 
 
 @dataclass
@@ -461,6 +458,72 @@ class PipelineStage:
         pass
 
 
+@dataclass
+class ExportStage:
+    name: str = "export"
+    _target_: str = "dugmr.stages.export.run"
+    checkpoint: str | None = None
+    out: str | None = None
+    recovery: str | None = None
+    check_samples: int = 64
+
+    def validate(self, p: str) -> None:
+        if self.recovery is not None and self.recovery != "stop":
+            raise ConfigError(f"{p}recovery={self.recovery!r} must be null (the run's recovery.pt) or 'stop'")
+        check_int(f"{p}check_samples", self.check_samples, 1, 1_000_000)
+
+
+@dataclass
+class RecordStage:
+    name: str = "record"
+    _target_: str = "dugmr.stages.record.run"
+    episodes: int = 1
+    max_steps: int = 600
+    storage: str = "sqlite3"
+    distro: str = "humble"
+
+    def validate(self, p: str) -> None:
+        check_int(f"{p}episodes", self.episodes, 1, 100_000)
+        check_int(f"{p}max_steps", self.max_steps, 1, MAX_COUNT)
+        check_choice(f"{p}storage", self.storage, ("sqlite3", "mcap"))
+        check_choice(f"{p}distro", self.distro, ("humble", "jazzy"))
+
+
+@dataclass
+class ReplayStage:
+    name: str = "replay"
+    _target_: str = "dugmr.stages.replay.run"
+    bag: str | None = None
+    run: str = "checkpoints/dugm"
+    backend: str = "torch"
+    bundle: str | None = None
+    scan_topic: str = "/scan"
+    odom_topic: str = "/odom"
+    goal_topic: str | None = None
+    goal: tuple[float, float] | None = None
+    reference_topic: str | None = "/cmd_vel"
+    scan_rate: str = "auto"
+    scan_timeout: float = 0.3
+    odom_timeout: float = 0.2
+    odom_jump: float = 0.5
+    nan_beams: str = "stop"
+    out_bag: str = "replay_bag"
+    storage: str = "sqlite3"
+    figure: str | None = "replay.png"
+
+    def validate(self, p: str) -> None:
+        check_choice(f"{p}backend", self.backend, ("torch", "onnx"))
+        if self.backend == "onnx" and not self.bundle:
+            raise ConfigError(f"{p}bundle: backend=onnx needs the ONNX bundle directory (stage=export writes it)")
+        check_choice(f"{p}scan_rate", self.scan_rate, ("auto", "hold"))
+        check_range(f"{p}scan_timeout", self.scan_timeout, 0.0, 60.0, lo_open=True)
+        check_range(f"{p}odom_timeout", self.odom_timeout, 0.0, 60.0, lo_open=True)
+        check_range(f"{p}odom_jump", self.odom_jump, 0.0, 1000.0, lo_open=True)
+        check_choice(f"{p}nan_beams", self.nan_beams, ("stop", "invalid"))
+        check_choice(f"{p}storage", self.storage, ("sqlite3", "mcap"))
+        check_nonempty(f"{p}out_bag", self.out_bag)
+
+
 # ``_target_`` -> schema: the stage a node runs decides how it is checked.
 SCHEMAS: dict[str, type] = {
     cls._target_: cls  # type: ignore[attr-defined]
@@ -474,6 +537,9 @@ SCHEMAS: dict[str, type] = {
         EvaluateStage,
         ReportStage,
         PipelineStage,
+        ExportStage,
+        RecordStage,
+        ReplayStage,
     )
 }
 

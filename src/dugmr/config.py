@@ -13,10 +13,12 @@ import math
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
+from dugmr.errors import DugmrUserError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(DugmrUserError, ValueError):
     """A configuration value is missing, unknown or out of its allowed range."""
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from dugmr.benchmark import stats
 from dugmr.benchmark.metrics import summarize
 from dugmr.benchmark.paper import PAPER_TABLE_I
+from dugmr.errors import MissingFileError
 
 PAPER_SOURCE = "paper (Isaac Sim, 90 ep.)"
 
@@ -50,7 +51,7 @@ def episodes_of(summary_path: Path) -> list[dict[str, Any]]:
     """The per-episode records beside a summary (``episodes.jsonl`` of its run directory)."""
     f = summary_path.parent / "episodes.jsonl"
     if not f.is_file():
-        raise FileNotFoundError(f"{f}: missing; the report needs each run's episodes (stage=evaluate writes them)")
+        raise MissingFileError(f"{f}: missing; the report needs each run's episodes (stage=evaluate writes them)")
     return [json.loads(line) for line in f.read_text().splitlines() if line.strip()]
 
 

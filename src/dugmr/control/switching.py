@@ -35,6 +35,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from dugmr.artifacts import load_checkpoint, load_policy, load_rvf
 from dugmr.config import ConfigError
 from dugmr.control.base import ACTION_KEY, Controller, PolicyController, robot_config_of
+from dugmr.errors import MissingFileError
 from dugmr.models import LOGIT_KEY
 from dugmr.sim.config import RobotConfig
 from dugmr.sim.robot import command_to_action
@@ -145,7 +146,7 @@ class SwitchingController(PolicyController):
         paths = {"nominal": Path(nominal), "rvf": Path(rvf), "recovery": Path(recovery), "thresholds": Path(thresholds)}
         for field, p in paths.items():
             if not p.is_file() and not (field == "recovery" and stop_recovery):
-                raise FileNotFoundError(f"controller.{field}={p}: no such file")
+                raise MissingFileError(f"controller.{field}={p}: no such file")
         nom = load_checkpoint(paths["nominal"], observation=observation)
         chash = nom.get("config_hash")
         for field in ("rvf",) if stop_recovery else ("rvf", "recovery"):

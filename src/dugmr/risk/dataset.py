@@ -33,6 +33,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from dugmr.errors import MissingFileError
+
 MANIFEST = "manifest.json"
 TRAIN, VAL = 0, 1
 OUTCOME_SUCCESS, OUTCOME_COLLISION, OUTCOME_TIMEOUT = 0, 1, 2
@@ -148,7 +150,7 @@ class RVFDataset:
         self.root = Path(root)
         manifest = read_manifest(self.root)
         if manifest is None:
-            raise FileNotFoundError(f"{self.root}: no {MANIFEST} (run stage=rvf_collect first)")
+            raise MissingFileError(f"{self.root}: no {MANIFEST} (run stage=rvf_collect first)")
         self.manifest = manifest
         names = sorted(manifest["shards"])
         if not names:

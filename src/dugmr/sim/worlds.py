@@ -36,6 +36,7 @@ import torch
 import yaml
 from tensordict import TensorDict
 
+from dugmr.errors import DugmrUserError
 from dugmr.sim.config import EnvConfig, ProceduralWorldConfig
 from dugmr.sim.geometry import distance_to_circles, distance_to_segments
 
@@ -44,7 +45,7 @@ _DIRS = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 WAYPOINTS = 3  # procedural routes: arm point, junction centre, arm point
 
 
-class WorldFileError(ValueError):
+class WorldFileError(DugmrUserError, ValueError):
     """A world file is missing, malformed or inconsistent; the message names the field."""
 
 

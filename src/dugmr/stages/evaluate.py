@@ -45,6 +45,7 @@ from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
+from dugmr.artifacts import load_checkpoint
 from dugmr.benchmark import trajectories as traj_io
 from dugmr.benchmark.machine import machine_info
 from dugmr.benchmark.metrics import NEAR_PED_DISTANCE, EpisodeMetrics, summarize
@@ -52,6 +53,7 @@ from dugmr.benchmark.trajectories import TrajectoryRecorder
 from dugmr.control.base import PolicyController
 from dugmr.control.factory import make_controller
 from dugmr.envs import make_env
+from dugmr.errors import MissingFileError
 from dugmr.sim.planner import planned_path_length
 from dugmr.sim.robot import command_to_action
 from dugmr.sim.worlds import WorldSpec
@@ -69,7 +71,7 @@ def resolve_world_file(name: str) -> Path:
     packaged = Path(__file__).resolve().parent.parent / "worlds" / path.name
     if packaged.exists():
         return packaged
-    raise FileNotFoundError(f"benchmark.world_file={name}: not found (nor in {packaged.parent})")
+    raise MissingFileError(f"benchmark.world_file={name}: not found (nor in {packaged.parent})")
 
 
 def select_tasks(bm: DictConfig | dict) -> list[dict[str, Any]]:
@@ -154,7 +156,7 @@ def env_requirements(cls: type, node: DictConfig, cfg: DictConfig) -> dict[str, 
     }
     if _is_policy(cls):
         path = policy_checkpoint(node)
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        ckpt = load_checkpoint(path)
         obs = str(ckpt.get("observation") or "none")
         req["observation"] = obs
         saved = None
@@ -180,7 +182,7 @@ def policy_checkpoint(node: DictConfig) -> Path:
         raise ValueError("controller=policy needs controller.checkpoint=<path to nominal.pt>")
     path = Path(str(path))
     if not path.is_file():
-        raise FileNotFoundError(f"controller.checkpoint={path}: no such file (train one with stage=nominal)")
+        raise MissingFileError(f"controller.checkpoint={path}: no such file (train one with stage=nominal)")
     return path
 
 

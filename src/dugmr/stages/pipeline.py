@@ -26,6 +26,7 @@ from hydra.utils import get_method
 from omegaconf import DictConfig, OmegaConf
 
 from dugmr.cli import CONF_DIR
+from dugmr.errors import MissingFileError
 from dugmr.stages import evaluate
 
 # A stage is done when this file exists in run_dir (the collector, trainer and calibrator are resumable and
@@ -41,7 +42,7 @@ def _load_node(group: str, name: str) -> DictConfig:
     """``conf/<group>/<name>.yaml`` as a node (its own defaults list dropped: evaluate.yaml only sets globals)."""
     path = _conf_dir() / group / f"{name}.yaml"
     if not path.is_file():
-        raise FileNotFoundError(f"pipeline.evaluate: no {group} config {path}")
+        raise MissingFileError(f"pipeline.evaluate: no {group} config {path}")
     node = OmegaConf.load(path)
     assert isinstance(node, DictConfig)
     node.pop("defaults", None)

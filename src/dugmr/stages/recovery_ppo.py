@@ -43,6 +43,7 @@ from dugmr.artifacts import (
 )
 from dugmr.config import from_dict
 from dugmr.control.switching import SwitchingController
+from dugmr.errors import MissingFileError
 from dugmr.loggers import make_logger
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.recovery import RecoveryCollector, semi_mdp_advantage
@@ -115,7 +116,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     paths = {k: Path(str(st[k])) for k in ("nominal", "rvf", "thresholds")}
     for k, p in paths.items():
         if not p.is_file():
-            raise FileNotFoundError(f"stage.{k}={p}: no such file (run the stages before stage=recovery)")
+            raise MissingFileError(f"stage.{k}={p}: no such file (run the stages before stage=recovery)")
     cfg, _ = adopt_policy_config(cfg, paths["nominal"], st.get("policy_config", "auto"))
     st = cfg.stage
     ppo = st.ppo

@@ -29,6 +29,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from dugmr.artifacts import SECTIONS, adopt_policy_config, load_checkpoint, load_policy
+from dugmr.errors import MissingFileError
 from dugmr.risk.dataset import (
     MANIFEST,
     OUTCOME_COLLISION,
@@ -74,7 +75,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     policy = Path(str(st.policy))
     if not policy.is_file():
-        raise FileNotFoundError(f"stage.policy={policy}: no such checkpoint (train one with stage=nominal)")
+        raise MissingFileError(f"stage.policy={policy}: no such checkpoint (train one with stage=nominal)")
     cfg, adopted = adopt_policy_config(cfg, policy, st.get("policy_config", "auto"))
     OmegaConf.save(cfg, run_dir / "rvf_collect.yaml", resolve=True)
     torch.set_num_threads(int(st.num_threads))

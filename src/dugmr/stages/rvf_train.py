@@ -250,7 +250,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         print(f"rvf_train: early stop, no AUPRC gain for {int(st.patience)} epochs", flush=True)
     if not best_path.is_file():
         raise RuntimeError(f"rvf_train: no epoch ran and {best_path} does not exist")
-    final = torch.load(best_path, weights_only=False)["metrics"]
+    final = load_checkpoint(best_path, require=("metrics",))["metrics"]
     result = {
         "run_dir": str(run_dir),
         "rvf": str(best_path),

@@ -207,7 +207,10 @@ def load_thresholds(path: str | Path) -> dict[str, Any]:
     if not isinstance(out, dict):
         raise ArtifactError(f"thresholds {path}: expected a JSON object, got {type(out).__name__}")
     if out.get("eps_on") is None:
-        raise ArtifactError(f"{path}: calibration found no feasible threshold (feasible: false); see its 'closest'")
+        raise ArtifactError(
+            f"thresholds {path}: calibration found no feasible threshold (feasible: false; see its 'closest'); "
+            "rerun stage=calibrate with stage.fallback=closest to accept the closest"
+        )
     return out
 
 

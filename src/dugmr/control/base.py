@@ -11,10 +11,15 @@ has (never ``truth/*``):
     tracks/*     [B, M]     the Tracker's estimates in the robot frame (when the env has a Tracker)
     observation/* ...       an observation transform's output (learned policies)
 
-and writes ``action`` [B, 2] in [-1, 1]^2, the env's action (a_v -> v in [0, v_max], a_w -> w in
+and writes ``action`` [B, 2] in [-1, 1]^2, always finite, the env's action (a_v -> v in [0, v_max], a_w -> w in
 [-w_max, w_max]). ``reset(mask)`` clears the per-environment state (a warm-started MPPI sequence, a
 recovery latch) of the environments in ``mask`` (all when ``None``); callers reset after ``env.reset`` and
 for the environments whose episode ended.
+
+Inputs are sanitised at this interface (:meth:`Controller.forward`, :func:`dugmr.control.common.sanitize`):
+invalid scan beams (NaN, inf, out of the sensor's range) read as no return, non-finite tracks are dropped, and
+a non-finite odometry, goal, previous command or observation makes that environment's action the stop
+command; :attr:`Controller.faults` counts those environment-steps.
 
 Classical controllers think in commands (v, w); :meth:`Controller.command_action` converts with the env's
 own inverse scaling so that a command inside the limits survives the round trip exactly.
@@ -33,7 +38,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from dugmr.artifacts import load_policy
 from dugmr.config import ConfigError, from_dict
-from dugmr.sim.config import RobotConfig
+from dugmr.control import common
+from dugmr.sim.config import LidarConfig, RobotConfig
 from dugmr.sim.robot import command_to_action
 
 ACTION_KEY = "action"
@@ -62,7 +68,7 @@ class Controller(TensorDictModuleBase):
         if cls.config_cls is None:
             if params:
                 raise ConfigError(f"{cls.__name__} takes no parameters; got {sorted(params)}")
-            return cls(robot=robot)  # type: ignore[call-arg]
+            return cls(robot=robot).for_env(env)  # type: ignore[call-arg]
         names = {f.name for f in dataclasses.fields(cls.config_cls)}  # type: ignore[arg-type]
         base_cfg = env_config_of(env) if env is not None else None
         if base_cfg is not None:
@@ -71,13 +77,34 @@ class Controller(TensorDictModuleBase):
             if "footprint_radius" in names and "footprint_radius" not in params:
                 params["footprint_radius"] = float(base_cfg.collision_distance)
         config: Any = from_dict(cls.config_cls, params, prefix="controller.")
-        return cls(config, robot=robot)  # type: ignore[call-arg]
+        return cls(config, robot=robot).for_env(env)  # type: ignore[call-arg]
 
     def __init__(self, in_keys: Sequence, robot: RobotConfig | None = None) -> None:
         super().__init__()
-        self.in_keys = list(in_keys)
+        self.in_keys = list(dict.fromkeys([*in_keys, *common.GUARD_KEYS]))
         self.out_keys = [ACTION_KEY]
         self.robot = robot or RobotConfig()
+        lidar = LidarConfig()
+        #: (range_min, range_max) of the scan: a beam outside is invalid (see :func:`common.sanitize`)
+        self.scan_range = (float(lidar.range_min), float(lidar.range_max))
+        self.faults = 0  # environment-steps commanded to stop because an input or the action was not finite
+
+    def for_env(self, env: Any) -> Controller:
+        """Take the scan range of ``env``'s LiDAR (when it has an env config); returns ``self``."""
+        cfg = env_config_of(env) if env is not None else None
+        if cfg is not None and getattr(cfg, "lidar", None) is not None:
+            self.scan_range = (float(cfg.lidar.range_min), float(cfg.lidar.range_max))
+        return self
+
+    def sanitize(self, td: TensorDictBase) -> tuple[TensorDictBase, torch.Tensor]:
+        """The step's inputs made safe (a shallow copy) and the fault mask [B]: :func:`common.sanitize`."""
+        return common.sanitize(td, self.in_keys, self.robot, *self.scan_range)
+
+    def guard(self, action: torch.Tensor, fault: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The stop action where ``fault`` or the action is not finite, clipped to [-1, 1]; counts faults."""
+        action, fault = common.guard_action(action.to(torch.float32), fault.to(action.device), self.robot)
+        self.faults += int(fault.sum())
+        return action, fault
 
     def act(self, td: TensorDictBase) -> torch.Tensor:
         """The action [B, 2] in [-1, 1]^2 for the step ``td``."""
@@ -87,12 +114,15 @@ class Controller(TensorDictModuleBase):
         """Forget the state of the environments in ``mask`` [B] (all when ``None``). Stateless by default."""
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
-        action = self.act(td)
+        """Sanitise the inputs, :meth:`act` on them, and write a finite ``action`` (stop where faulted)."""
+        clean, fault = self.sanitize(td)
+        action = self.act(clean)
         if action.shape != (*td.batch_size, 2):
             raise ValueError(
                 f"{type(self).__name__}.act returned shape {tuple(action.shape)}; expected {(*td.batch_size, 2)}"
             )
-        td.set(ACTION_KEY, action.clamp(-1.0, 1.0).to(torch.float32))
+        action, _ = self.guard(action, fault)
+        td.set(ACTION_KEY, action)
         return td
 
     def command_action(self, command: torch.Tensor) -> torch.Tensor:
@@ -125,7 +155,7 @@ class PolicyController(Controller):
         if "actor" not in params or set(params) - {"actor"}:
             raise ConfigError("PolicyController.from_config needs exactly {'actor': <TensorDictModule>}")
         robot = robot_config_of(env) if env is not None else RobotConfig()
-        return cls(params["actor"], robot=robot)
+        return cls(params["actor"], robot=robot).for_env(env)
 
     @classmethod
     def from_node(cls, node: Mapping[str, Any], checkpoint: Any, env: Any, observation: str) -> Controller:
@@ -136,7 +166,7 @@ class PolicyController(Controller):
     def act(self, td: TensorDictBase) -> torch.Tensor:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             out = self.actor(td.select(*self.actor.in_keys).clone(False))
-        return out.get(ACTION_KEY)
+        return out.get(ACTION_KEY).to(torch.float32)
 
 
 def robot_config_of(env: object) -> RobotConfig:

@@ -1,4 +1,20 @@
-"""Helpers the classical baselines share: scan points, a local costmap from the scan, limit windows.
+"""Helpers the controllers share: the input sanitiser and action guard of the controller interface (every
+controller, :meth:`dugmr.control.base.Controller.forward`), and, for the classical baselines, scan points, a
+local costmap from the scan and limit windows.
+
+**Sanitiser** (:func:`sanitize`, :func:`guard_action`): whatever a step's inputs hold, a controller emits a
+finite action in [-1, 1]^2, i.e. a command inside the TurtleBot3 limits (v in [0, v_max], |w| <= w_max):
+
+* a scan beam that is NaN, inf, below ``range_min`` (so any <= 0) or above ``range_max`` is invalid and reads
+  +inf, the sensor model's "no return" (``dugmr.sim.env``), never an obstacle at 0 m;
+* a track whose mean (or covariance) is not finite is dropped (``valid`` and ``confirmed`` False); track
+  positions are kept within :data:`FAR_POSITION` and velocities within :data:`MAX_TRACK_SPEED` (scaled along
+  their direction);
+* any other input of an environment that is not finite (odometry, local or final goal, previous command, an
+  observation tensor of a learned policy) is a **fault**: that environment gets the stop command (v = 0,
+  w = 0; the env's rate limit brakes) this step, its inputs are zeroed so that the others' computation stays
+  finite. Finite goals are kept within :data:`FAR_POSITION`, a finite previous command within the limits;
+* an action that comes out non-finite anyway is a fault too (stop), and every action is clipped to [-1, 1].
 
 Everything is batched over environments (first dimension B) and runs in the robot frame (x forward, y left).
 
@@ -19,16 +35,118 @@ nearest marked cell) and a query point reads the distance bilinearly interpolate
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
 
 from dugmr.sim.config import RobotConfig
+from dugmr.sim.robot import command_to_action
 
 LETHAL = 254.0
 INSCRIBED = 253.0
 FAR = 1.0e3  # m, the distance recorded where no return exists (finite so that interpolation stays finite)
+FAR_POSITION = 1.0e4  # m: a goal or track farther away is moved to this distance along its direction
+MAX_TRACK_SPEED = 100.0  # m/s: a faster track velocity is scaled down to it (pedestrians walk < 3 m/s)
+#: inputs whose non-finite value makes the step a fault (a stop) for that environment; added to every
+#: controller's ``in_keys`` so that the evaluation's interface view carries them
+GUARD_KEYS = ("odom", "local_goal", "final_goal", "prev_command")
+
+
+def _finite_rows(x: torch.Tensor, batch_dims: int) -> torch.Tensor:
+    """[batch...] bool: every element of the row is finite (True for non-float tensors)."""
+    if not torch.is_floating_point(x):
+        return torch.ones(x.shape[:batch_dims], dtype=torch.bool, device=x.device)
+    return torch.isfinite(x).reshape(*x.shape[:batch_dims], -1).all(dim=-1)
+
+
+def limit_norm(xy: torch.Tensor, bound: float) -> torch.Tensor:
+    """Finite vectors [..., 2] scaled along their direction to length <= ~``bound`` (no overflow for 1e38)."""
+    peak = xy.abs().amax(dim=-1, keepdim=True)  # max-norm: squaring a huge value would overflow
+    return xy * (bound / peak.clamp(min=bound)).clamp(max=1.0)
+
+
+def valid_beams(scan: torch.Tensor, range_min: float, range_max: float) -> torch.Tensor:
+    """[B, R] bool: a return the sensor model could produce (finite, in [range_min, range_max], > 0)."""
+    return torch.isfinite(scan) & (scan > 0) & (scan >= range_min) & (scan <= range_max)
+
+
+def sanitize(
+    td: TensorDictBase, keys: Sequence, robot: RobotConfig, range_min: float, range_max: float
+) -> tuple[TensorDictBase, torch.Tensor]:
+    """A shallow copy of the step ``td`` with the inputs ``keys`` (a controller's ``in_keys``) made safe, and the
+    fault mask [B] (see the module). The copy shares unchanged tensors with ``td``, which is not modified."""
+    b = int(td.batch_size[0])
+    out = td.clone(False)
+    fault = torch.zeros(b, dtype=torch.bool, device=td.device)
+    present = set(td.keys(include_nested=True, leaves_only=True))
+    for key in keys:
+        key = tuple(key) if isinstance(key, list) else key
+        if key not in present:
+            continue
+        x = td.get(key)
+        head = key[0] if isinstance(key, tuple) else key
+        if not isinstance(x, torch.Tensor) or not torch.is_floating_point(x) or x.dim() == 0 or head == "tracks":
+            continue
+        if key == "scan":
+            x = x.to(torch.float32)
+            out.set(key, torch.where(valid_beams(x, range_min, range_max), x, torch.full_like(x, math.inf)))
+            continue
+        ok = _finite_rows(x, 1)
+        if not bool(ok.all()):
+            fault |= ~ok
+            keep = ok.reshape(-1, *[1] * (x.dim() - 1))
+            out.set(key, torch.where(keep, x, torch.zeros_like(x)))
+    for key in ("local_goal", "final_goal"):
+        if key in out.keys():
+            out.set(key, limit_norm(out.get(key).to(torch.float32), FAR_POSITION))
+    if "prev_command" in out.keys():
+        out.set("prev_command", clamp_command(out.get("prev_command").to(torch.float32), robot))
+    if "tracks" in td.keys() and any(isinstance(k, tuple) and k[0] == "tracks" for k in keys):
+        _sanitize_tracks(out, b)
+    return out, fault
+
+
+def _sanitize_tracks(out: TensorDictBase, b: int) -> None:
+    """Drop tracks with a non-finite float field; bound positions and velocities (see the module)."""
+    tracks = out.get("tracks")
+    ok = None
+    for key in tracks.keys(include_nested=True, leaves_only=True):
+        x = tracks.get(key)
+        if isinstance(x, torch.Tensor) and torch.is_floating_point(x) and x.dim() >= 2 and x.shape[0] == b:
+            rows = _finite_rows(x, 2)
+            ok = rows if ok is None else ok & rows
+    if ok is None or (bool(ok.all()) and "mean" not in tracks.keys()):
+        return
+    tracks = tracks.clone(False)
+    for key in tracks.keys(include_nested=True, leaves_only=True):
+        x = tracks.get(key)
+        if isinstance(x, torch.Tensor) and x.dim() >= 2 and x.shape[:2] == ok.shape:
+            keep = ok.reshape(*ok.shape, *[1] * (x.dim() - 2))
+            if torch.is_floating_point(x):
+                tracks.set(key, torch.where(keep, torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), 0.0))
+            elif x.dtype == torch.bool and key in ("valid", "confirmed"):
+                tracks.set(key, x & keep)
+    if "mean" in tracks.keys():
+        mean = tracks.get("mean").clone()
+        mean[..., :2] = limit_norm(mean[..., :2], FAR_POSITION)
+        if mean.shape[-1] >= 4:
+            mean[..., 2:4] = limit_norm(mean[..., 2:4], MAX_TRACK_SPEED)
+        tracks.set("mean", mean)
+    out.set("tracks", tracks)
+
+
+def guard_action(action: torch.Tensor, fault: torch.Tensor, robot: RobotConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(action, fault)``: the stop action where ``fault`` or ``action`` is not finite, all clipped to [-1, 1]."""
+    fault = fault | ~torch.isfinite(action).all(dim=-1)
+    stop = stop_action(robot, action.shape[0], action.device).to(action.dtype)
+    return torch.where(fault[:, None], stop, action).clamp(-1.0, 1.0), fault
+
+
+def stop_action(robot: RobotConfig, b: int, device: torch.device | str | None = None) -> torch.Tensor:
+    """[B, 2] the action of the command v = 0, w = 0 (a_v = -1, a_w = 0)."""
+    return command_to_action(torch.zeros(b, 2, device=device), robot)
 
 
 def inputs(td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -12,16 +12,16 @@ Per step the controller writes, besides ``action``:
 
     recovery_active [B]  bool     the policy in control this step (True: recovery)
     rvf_score       [B]  float32  r_t (NaN where the RVF gave a non-finite output)
-    controller_fault [B] bool     a non-finite RVF score or action: this step's command is a stop
+    controller_fault [B] bool     a non-finite input, RVF score or action: this step's command is a stop
 
-A non-finite RVF score or a non-finite action from the policy in control never reaches the robot: the
-environment gets a stop command (v = 0, w = 0) for that step, the switch keeps its previous state, the fault
-is counted in :attr:`SwitchingController.faults` and a warning names the environments.
+A non-finite input (the interface's sanitiser, ``dugmr.control.common``: odometry, goals, previous command,
+an observation), RVF score or action from the policy in control never reaches the robot: the environment
+gets a stop command (v = 0, w = 0) for that step, its ``rvf_score`` is NaN, the switch keeps its previous
+state, the fault is counted in :attr:`SwitchingController.faults` and a warning names the environments.
 """
 
 from __future__ import annotations
 
-import json
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -32,10 +32,10 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from dugmr.artifacts import load_checkpoint, load_policy, load_rvf
+from dugmr.artifacts import load_checkpoint, load_policy, load_rvf, load_thresholds
 from dugmr.config import ConfigError
 from dugmr.control.base import ACTION_KEY, Controller, PolicyController, robot_config_of
-from dugmr.errors import MissingFileError
+from dugmr.errors import ArtifactError, CheckpointError, MissingFileError
 from dugmr.models import LOGIT_KEY
 from dugmr.sim.config import RobotConfig
 from dugmr.sim.robot import command_to_action
@@ -95,13 +95,12 @@ class SwitchingController(PolicyController):
     ) -> None:
         super().__init__(nominal, robot=robot)
         keys = dict.fromkeys([*nominal.in_keys, *recovery.in_keys, *rvf.in_keys])
-        self.in_keys = list(keys)
+        self.in_keys = list(dict.fromkeys([*keys, *self.in_keys]))  # + the interface's guard keys
         self.out_keys = [ACTION_KEY, RECOVERY_KEY, SCORE_KEY, FAULT_KEY]
         self.recovery_actor = recovery
         self.rvf = rvf
         self.eps_on, self.eps_return = check_thresholds(eps_on, eps_return)
         self.recovery_active: torch.Tensor | None = None  # [B] bool, the switch state (None before the first step)
-        self.faults = 0  # steps x environments commanded to stop because of a non-finite output
 
     # --- construction ---------------------------------------------------------------------------------
 
@@ -114,7 +113,7 @@ class SwitchingController(PolicyController):
         if set(params) != need:
             raise ConfigError(f"SwitchingController.from_config needs exactly {sorted(need)}; got {sorted(params)}")
         robot = robot_config_of(env) if env is not None else RobotConfig()
-        return cls(robot=robot, **params)
+        return cls(robot=robot, **params).for_env(env)
 
     @classmethod
     def from_node(cls, node: Mapping[str, Any], checkpoint: Any, env: Any, observation: str) -> Controller:
@@ -122,7 +121,7 @@ class SwitchingController(PolicyController):
         ``thresholds`` (see :meth:`from_artifacts`)."""
         for field in ("rvf", "recovery", "thresholds"):
             if not node.get(field):
-                raise ValueError(f"controller={node.get('name')} needs controller.{field}=<path>")
+                raise ConfigError(f"controller={node.get('name')} needs controller.{field}=<path>")
         return cls.from_artifacts(checkpoint, node["rvf"], node["recovery"], node["thresholds"], env, observation)
 
     @classmethod
@@ -152,25 +151,20 @@ class SwitchingController(PolicyController):
         for field in ("rvf",) if stop_recovery else ("rvf", "recovery"):
             ck = load_checkpoint(paths[field])
             if ck.get("observation") != observation:
-                raise ValueError(
+                raise CheckpointError(
                     f"controller.{field}={paths[field]} was made for observation '{ck.get('observation')}', but the "
                     f"nominal policy uses '{observation}': every DUGM-R artifact must come from the same observation"
                 )
             if ck.get("config_hash") != chash:
-                raise ValueError(
+                raise CheckpointError(
                     f"controller.{field}={paths[field]} has config hash {str(ck.get('config_hash'))[:12]}, the nominal "
                     f"policy {str(chash)[:12]}: they were made with different env/observation/tracker/model settings"
                 )
-        th = json.loads(paths["thresholds"].read_text())
+        th = load_thresholds(paths["thresholds"])
         if th.get("observation") not in (None, observation) or th.get("config_hash") not in (None, chash):
-            raise ValueError(
+            raise ArtifactError(
                 f"controller.thresholds={paths['thresholds']} was calibrated for observation "
                 f"'{th.get('observation')}' / config hash {str(th.get('config_hash'))[:12]}, not for this policy"
-            )
-        if th.get("eps_on") is None:
-            raise ValueError(
-                f"controller.thresholds={paths['thresholds']}: calibration found no feasible threshold "
-                "(feasible: false); rerun stage=calibrate with stage.fallback=closest to accept the closest"
             )
         robot = robot_config_of(env)
         return cls(
@@ -182,7 +176,7 @@ class SwitchingController(PolicyController):
             th["eps_on"],
             th["eps_return"],
             robot=robot,
-        )
+        ).for_env(env)
 
     # --- control --------------------------------------------------------------------------------------
 
@@ -209,29 +203,28 @@ class SwitchingController(PolicyController):
         b = int(td.batch_size[0])
         if self.recovery_active is None or self.recovery_active.shape[0] != b:
             self.recovery_active = torch.zeros(b, dtype=torch.bool, device=td.device)
-        score = self.score(td)
+        clean, bad_input = self.sanitize(td)  # the interface's sanitiser (control/common.py), shared by all
+        score = self.score(clean)
+        score = torch.where(bad_input, torch.full_like(score, float("nan")), score)  # a zeroed input is no evidence
         finite_score = torch.isfinite(score)
-        active = switch_rule(score, self.recovery_active, self.eps_on, self.eps_return)
+        active = switch_rule(score, self.recovery_active, self.eps_on, self.eps_return)  # NaN: keeps its state
         # Only the policy in control runs for each environment (one network pass fewer per step)
         action = torch.zeros(b, 2, device=td.device)
         for actor, mask in ((self.actor, ~active), (self.recovery_actor, active)):
             if bool(mask.all()):
-                action = self._deterministic(actor, td)
+                action = self._deterministic(actor, clean)
             elif bool(mask.any()):
-                action[mask] = self._deterministic(actor, td[mask])
-        fault = ~finite_score | ~torch.isfinite(action).all(dim=-1)
+                action[mask] = self._deterministic(actor, clean[mask])
+        action, fault = self.guard(action, bad_input | ~finite_score)
         if bool(fault.any()):
-            stop = self.command_action(torch.zeros(b, 2, device=td.device)).to(action.dtype)
-            action = torch.where(fault[:, None], stop, action)
-            self.faults += int(fault.sum())
             idx = fault.nonzero().flatten().tolist()
             warnings.warn(
-                f"SwitchingController: non-finite RVF score or action in env(s) {idx}: stop commanded",
+                f"SwitchingController: non-finite input, RVF score or action in env(s) {idx}: stop commanded",
                 RuntimeWarning,
                 stacklevel=2,
             )
         self.recovery_active = active
-        td.set(ACTION_KEY, action.clamp(-1.0, 1.0))
+        td.set(ACTION_KEY, action)
         td.set(RECOVERY_KEY, active.clone())
         td.set(SCORE_KEY, torch.where(finite_score, score, torch.full_like(score, float("nan"))))
         td.set(FAULT_KEY, fault)

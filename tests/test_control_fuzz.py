@@ -146,7 +146,8 @@ def run_learned(name: str, env, steps: int, seed: int) -> None:
                 td.set(k, v)
         stop = must_stop(raw)
         for k in obs_keys:  # observations: noise of every size, and sprinkled non-finite values
-            x = base.get(k) * (1 + 10 ** float(torch.randint(-2, 6, (1,), generator=g)) * torch.randn(base.get(k).shape, generator=g))
+            scale = 10 ** float(torch.randint(-2, 6, (1,), generator=g))
+            x = base.get(k) * (1 + scale * torch.randn(base.get(k).shape, generator=g))
             x = corrupt(x, p / 50, g) if step % 3 == 0 else x
             stop |= ~torch.isfinite(x).reshape(B, -1).all(-1)
             td.set(k, x)

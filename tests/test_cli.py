@@ -73,3 +73,36 @@ def test_env_out_of_range_fails_loudly(tmp_path):
     proc = _cli(tmp_path, "env.robot.radius=-1")
     assert proc.returncode != 0
     assert "robot.radius" in proc.stderr
+
+
+# --- user errors: one message, exit status 2, no traceback (unless HYDRA_FULL_ERROR=1) -----------------
+
+
+def _user_error(proc, *needles):
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-3000:])
+    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("dugmr: error: "), proc.stderr
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+
+
+def test_out_of_range_config_is_one_message_and_exit_2(tmp_path):
+    env = {**os.environ, "WANDB_MODE": "disabled", "HYDRA_FULL_ERROR": "0"}
+    _user_error(_cli(tmp_path, "env.dt=0", env=env), "env.dt", "(0.0, 1.0]")
+    # with HYDRA_FULL_ERROR=1 the same error shows its traceback
+    full = _cli(tmp_path, "env.dt=0", env={**env, "HYDRA_FULL_ERROR": "1"})
+    assert full.returncode != 0 and "Traceback" in full.stderr and "ConfigError" in full.stderr
+
+
+def test_missing_or_damaged_checkpoint_is_one_message_and_exit_2(tmp_path):
+    env = {**os.environ, "WANDB_MODE": "disabled", "HYDRA_FULL_ERROR": "0"}
+    missing = tmp_path / "nope.pt"
+    _user_error(
+        _cli(tmp_path, "stage=evaluate", "controller=policy", f"controller.checkpoint={missing}", env=env), str(missing)
+    )
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes((ROOT / "checkpoints" / "dugm" / "nominal.pt").read_bytes()[:5000])
+    _user_error(
+        _cli(tmp_path, "stage=evaluate", "controller=policy", f"controller.checkpoint={damaged}", env=env), str(damaged)
+    )

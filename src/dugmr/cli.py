@@ -3,17 +3,25 @@
 dugmr                                   # default stage (demo)
 dugmr stage=demo env.max_steps=300      # any config field can be overridden
 dugmr -m env.pedestrians.count=[3,3],[5,5] seed=0,1   # Hydra multirun
+
+A user error (:class:`dugmr.errors.DugmrUserError`: a config value out of range, a missing or invalid world
+file, checkpoint or data file) is printed as one line ``dugmr: error: <message>`` on stderr and the command
+exits with status 2; ``HYDRA_FULL_ERROR=1`` shows its traceback instead. Any other exception is a bug and
+keeps Hydra's traceback (exit status 1), as do Hydra's own composition errors (an unknown override key).
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
 import hydra
 from hydra.utils import get_method
 from omegaconf import DictConfig
+
+from dugmr.errors import DugmrUserError
 
 # conf/ sits at the repository root (the package is installed editable); DUGMR_CONF overrides it.
 CONF_DIR = os.environ.get("DUGMR_CONF", str(Path(__file__).resolve().parents[2] / "conf"))
@@ -26,9 +34,24 @@ def run_stage(cfg: DictConfig) -> dict[str, Any]:
     return get_method(cfg.stage._target_)(cfg)
 
 
+#: exit status of a user error (argparse's convention for bad usage); a bug exits 1 through Hydra
+USER_ERROR_STATUS = 2
+
+
+def _full_error() -> bool:
+    return os.environ.get("HYDRA_FULL_ERROR", "") not in ("", "0")
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _main(cfg: DictConfig) -> None:
-    run_stage(cfg)
+    try:
+        run_stage(cfg)
+    except DugmrUserError as e:
+        if _full_error():
+            raise
+        # SystemExit is not an Exception: it passes Hydra's error reporting, which would print a traceback
+        print(f"dugmr: error: {e}", file=sys.stderr, flush=True)
+        raise SystemExit(USER_ERROR_STATUS) from None
 
 
 def main() -> None:

@@ -1,17 +1,21 @@
-# Fresh machine: `make demo` or `make test` sets up .venv (CPU torch first), installs dugmr, then runs.
+# Fresh machine: `make demo` or `make test` sets up .venv (torch first), installs dugmr, then runs.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 TORCH := torch==2.13.0
+# Where torch comes from. Empty (default): pip's configured indexes (PyPI unless pip.conf says otherwise),
+# which also works offline from a local mirror or cache. On Linux x86-64 PyPI's torch is the CUDA build
+# (several GB with its nvidia-* wheels); for the CPU-only build: make setup TORCH_INDEX=https://download.pytorch.org/whl/cpu
+TORCH_INDEX ?=
 STAMP := $(VENV)/.installed
 
 .PHONY: setup demo demo-sim test test-busy test-slow lint typecheck bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	# The CPU build of torch first: a plain `torch` requirement could pull a multi-GB CUDA build.
-	$(BIN)/pip install -q $(TORCH)
+	# torch first, pinned, so that dugmr's `torch>=2.5` is already met (see TORCH_INDEX for which build)
+	$(BIN)/pip install -q $(if $(TORCH_INDEX),--index-url $(TORCH_INDEX)) $(TORCH)
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 

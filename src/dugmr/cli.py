@@ -23,8 +23,19 @@ from omegaconf import DictConfig
 
 from dugmr.errors import DugmrUserError
 
-# conf/ sits at the repository root (the package is installed editable); DUGMR_CONF overrides it.
-CONF_DIR = os.environ.get("DUGMR_CONF", str(Path(__file__).resolve().parents[2] / "conf"))
+
+def conf_dir() -> str:
+    """Hydra's config directory: ``DUGMR_CONF`` if set, else the checkout's ``conf/`` (the repository root, for
+    an editable install or ``PYTHONPATH=src``), else the copy a wheel ships as ``dugmr/conf`` (setup.py)."""
+    if os.environ.get("DUGMR_CONF"):
+        return os.environ["DUGMR_CONF"]
+    checkout = Path(__file__).resolve().parents[2] / "conf"
+    if (checkout / "config.yaml").is_file():
+        return str(checkout)
+    return str(Path(__file__).resolve().parent / "conf")
+
+
+CONF_DIR = conf_dir()
 
 
 def run_stage(cfg: DictConfig) -> dict[str, Any]:
@@ -56,7 +67,8 @@ def _main(cfg: DictConfig) -> None:
 
 def main() -> None:
     if not Path(CONF_DIR, "config.yaml").is_file():
-        raise SystemExit(f"dugmr: no config at {CONF_DIR}; set DUGMR_CONF to the repository's conf/ directory")
+        print(f"dugmr: error: no config at {CONF_DIR}; set DUGMR_CONF to a conf/ directory", file=sys.stderr)
+        raise SystemExit(USER_ERROR_STATUS)
     _main()
 
 

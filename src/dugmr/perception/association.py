@@ -46,7 +46,8 @@ def greedy(cost: torch.Tensor) -> torch.Tensor:
 
 def hungarian(cost: torch.Tensor) -> torch.Tensor:
     """Minimum-cost assignment [B, M] among gated pairs (scipy, one environment at a time)."""
-    from scipy.optimize import linear_sum_assignment  # scipy: an optional (dev) dependency, needed only here
+    # scipy: optional (extra "hungarian", also in "dev"), needed only here; AssociationConfig checks it is there
+    from scipy.optimize import linear_sum_assignment
 
     b, m, k = cost.shape
     assign = torch.full((b, m), -1, dtype=torch.int64)

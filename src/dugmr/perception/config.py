@@ -10,6 +10,7 @@ The noise values were tuned with ``scripts/eval_tracking.py`` until the normaliz
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -149,6 +150,10 @@ class AssociationConfig:
         check_range("association.gate_max_dist", self.gate_max_dist, 0.0, 100.0, lo_open=True)
         if self.method not in ("greedy", "hungarian"):
             raise ConfigError(f"association.method={self.method!r} must be one of greedy, hungarian")
+        if self.method == "hungarian" and importlib.util.find_spec("scipy") is None:
+            raise ConfigError(
+                "association.method='hungarian' needs scipy, which is not installed: pip install 'dugmr[hungarian]'"
+            )
         if not 1 <= self.birth_hits <= 1000:
             raise ConfigError(f"association.birth_hits={self.birth_hits} is outside the allowed range [1, 1000]")
         if not 1 <= self.max_misses <= 10000:

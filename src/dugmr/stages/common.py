@@ -187,35 +187,62 @@ def instrument_env(env: EnvBase, timers: Timers) -> None:
 
 
 class Progress:
-    """Terminal progress bar: frames, frames/s, recent SR/CR, ETA (tqdm; one line per interval off a TTY)."""
+    """Training progress: frames, frames/s, recent SR/CR, ETA.
+
+    On a terminal a tqdm bar redrawn in place; off a terminal (a log file, a pipe, a Slurm job) no carriage-return
+    redraws: one plain line per ``interval_s`` seconds, the first update's and the last one's.
+    """
 
     def __init__(self, total: int, initial: int = 0, enabled: bool = True, interval_s: float = 30.0) -> None:
-        from tqdm import tqdm
+        self.total, self.frames, self.enabled, self.interval_s = int(total), int(initial), enabled, interval_s
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
 
-        tty = sys.stderr.isatty()
-        self.bar = tqdm(
-            total=total,
-            initial=initial,
-            unit="f",
-            unit_scale=True,
-            disable=not enabled,
-            dynamic_ncols=True,
-            mininterval=0.5 if tty else interval_s,
-            smoothing=0.1,
-            file=sys.stderr,
-        )
+            self.bar = tqdm(
+                total=total,
+                initial=initial,
+                unit="f",
+                unit_scale=True,
+                dynamic_ncols=True,
+                mininterval=0.5,
+                smoothing=0.1,
+                file=sys.stderr,
+            )
+        self._start = (time.monotonic(), int(initial))
+        self._last_line = float("-inf")
 
     def update(self, frames: int, **postfix: Any) -> None:
-        self.bar.set_postfix(
-            {k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in postfix.items()}, refresh=False
-        )
-        self.bar.update(frames)
+        shown = {k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in postfix.items()}
+        self.frames += int(frames)
+        if self.bar is not None:
+            self.bar.set_postfix(shown, refresh=False)
+            self.bar.update(frames)
+            return
+        now = time.monotonic()
+        if self.enabled and (now - self._last_line >= self.interval_s or self.frames >= self.total):
+            self._last_line = now
+            print(self.line(now, shown), file=sys.stderr, flush=True)
+
+    def line(self, now: float, shown: Mapping[str, Any]) -> str:
+        """``frames/total (pct) rate ETA key=value ...`` for the log."""
+        t0, f0 = self._start
+        rate = (self.frames - f0) / max(now - t0, 1e-9)
+        left = max(self.total - self.frames, 0)
+        eta = time.strftime("%H:%M:%S", time.gmtime(left / rate)) if rate > 0 and left / rate < 86400 * 365 else "?"
+        pct = 100.0 * self.frames / max(self.total, 1)
+        extra = " ".join(f"{k}={v}" for k, v in shown.items())
+        return f"progress: {self.frames}/{self.total} frames ({pct:.0f}%), {rate:.0f} f/s, ETA {eta} {extra}".rstrip()
 
     def write(self, text: str) -> None:
-        self.bar.write(text, file=sys.stderr)
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 # --- validation ---------------------------------------------------------------------------------------

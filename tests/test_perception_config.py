@@ -97,3 +97,16 @@ def test_beam_count_must_match_the_env():
     with pytest.raises(ValueError, match="360"):
         TransformedEnv(env, Tracker()).observation_spec  # noqa: B018 - the spec check is the test
     TransformedEnv(make_env(1, seed=0, config={"lidar": {"num_beams": 180}}), Tracker({"num_beams": 180})).rollout(3)
+
+
+def test_hungarian_without_scipy_names_the_extra(monkeypatch):
+    import importlib.util
+
+    from dugmr.perception.config import AssociationConfig
+
+    AssociationConfig(method="hungarian").validate()  # scipy is installed here (dev extra)
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "scipy" else real(name, *a))
+    with pytest.raises(ConfigError, match=r"dugmr\[hungarian\]"):
+        AssociationConfig(method="hungarian").validate()
+    AssociationConfig(method="greedy").validate()

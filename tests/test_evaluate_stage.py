@@ -16,6 +16,7 @@ from tensordict import TensorDict
 from dugmr.benchmark import PAPER_TABLE_I, EpisodeMetrics, summarize
 from dugmr.cli import CONF_DIR
 from dugmr.control.base import Controller
+from dugmr.control.common import GUARD_KEYS
 from dugmr.control.scripted import GoalSeekingController
 from dugmr.envs import make_env
 from dugmr.stages import evaluate, report
@@ -142,7 +143,8 @@ def test_controller_never_sees_truth_and_is_reset_for_ended_episodes():
     env = make_env(num_envs=2, seed=0, world_file=WORLD, max_steps=8)
     ctrl = ScanTurner()
     evaluate.run_batch(env, ctrl, tasks, 0, 9, True)
-    assert ctrl.seen and all(keys == {"scan"} for keys in ctrl.seen)
+    # its own in_keys plus the interface's guard keys (odometry, goals, previous command: control/common.py)
+    assert ctrl.seen and all(keys == {"scan", *GUARD_KEYS} for keys in ctrl.seen)
     assert ctrl.resets[0] is None  # after env.reset
     ended = [m for m in ctrl.resets[1:] if m is not None]
     assert ended and bool(torch.stack(ended).any(0).all())  # both slots were reset when they ended

@@ -33,6 +33,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from dugmr.artifacts import adopt_policy_config, load_policy, load_rvf, load_thresholds
 from dugmr.config import from_dict
 from dugmr.control.switching import SwitchingController
+from dugmr.errors import MissingFileError
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.recovery import RecoveryCollector, semi_mdp_advantage
 from dugmr.rewards import RECOVERY_TERMS, RecoveryRewardConfig
@@ -80,7 +81,7 @@ class RecoveryPPO(PPOStage):
         self.paths = {k: Path(str(st[k])) for k in ("nominal", "rvf", "thresholds")}
         for k, p in self.paths.items():
             if not p.is_file():
-                raise FileNotFoundError(f"stage.{k}={p}: no such file (run the stages before stage=recovery)")
+                raise MissingFileError(f"stage.{k}={p}: no such file (run the stages before stage=recovery)")
         cfg, _ = adopt_policy_config(cfg, self.paths["nominal"], st.get("policy_config", "auto"))
         OmegaConf.save(cfg, run_dir / "recovery.yaml", resolve=True)
         # logs and the resumable checkpoint in run_dir/recovery (the nominal stage owns run_dir/metrics.*);

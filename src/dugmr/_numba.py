@@ -23,8 +23,13 @@ batch over the threads, bit-identical to the serial pass (tests/test_parallel_ch
 
 from __future__ import annotations
 
+import functools
+import operator
 import os
+from collections.abc import Mapping
 from typing import Any
+
+import numpy as np
 
 try:
     import numba
@@ -62,3 +67,28 @@ def run_chunked(serial: Any, parallel: Any, batch: int, *args: Any) -> None:
         parallel(chunks, *args)
     else:
         serial(0, 1, *args)
+
+
+def pack_params(names: tuple[str, ...], values: Mapping[str, Any], what: str, dtype: Any = np.float64) -> np.ndarray:
+    """A kernel's parameter vector: ``values[name]`` at slot ``names.index(name)`` for every name.
+
+    The kernel reads slot ``i`` through a module constant bound to ``names[i]`` (numba folds it in), so the
+    order lives in ``names`` alone. Each slot is written exactly once: a name without a value, a value without a
+    slot or a name listed twice raises ``ValueError`` naming them (``what``: the packer, for the message).
+    """
+    slots, getter = _slots(names)
+    if values.keys() != slots:
+        dup = sorted({n for n in names if names.count(n) > 1})
+        missing = [n for n in names if n not in values]
+        extra = [n for n in values if n not in names]
+        raise ValueError(
+            f"{what}: slots listed twice {dup}, slots without a value {missing}, values without a slot {extra}"
+        )
+    return np.array(getter(values), dtype=dtype)
+
+
+@functools.lru_cache(maxsize=32)
+def _slots(names: tuple[str, ...]) -> tuple[frozenset[str] | None, Any]:
+    """The names as a set (None when one is listed twice: no mapping's keys equal it) and a getter of their
+    values in order (the packers run every step in places: this keeps one to a few microseconds)."""
+    return (frozenset(names) if len(set(names)) == len(names) else None), operator.itemgetter(*names)

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dugmr._numba import run_chunked
+from dugmr._numba import pack_params, run_chunked
 from dugmr.observations.config import GridConfig, PredictionConfig
 from dugmr.observations.grid import cell_centres, point_to_cell
 
@@ -42,6 +42,16 @@ try:
     NUMBA = True
 except ImportError:  # pragma: no cover
     NUMBA = False
+
+# The slots of _dugm_kernel's parameter vector (_dugm_params builds it by name: dugmr._numba.pack_params); the
+# kernel reads them through these constants, kept in this file because numba's cache watches only a kernel's
+# own source file.
+DUGM_PARAMS = (
+    "speed_cap", "isotropic_speed", "sigma_a", "eps", "lambda_min", "chi2_max", "s_a_par", "s_a_perp", "s_v_par",
+    "s_v_perp", "lambda_max_par", "lambda_max_perp", "iso_s_a", "iso_s_v", "iso_lambda_max",
+)
+(_SPEED_CAP, _ISOTROPIC_SPEED, _SIGMA_A, _EPS, _LAMBDA_MIN, _CHI2_MAX, _S_A_PAR, _S_A_PERP, _S_V_PAR, _S_V_PERP,
+ _LAMBDA_MAX_PAR, _LAMBDA_MAX_PERP, _ISO_S_A, _ISO_S_V, _ISO_LAMBDA_MAX) = range(len(DUGM_PARAMS))
 
 
 @dataclass
@@ -228,7 +238,8 @@ if NUMBA:
         """predict() and rasterize() fused: the same equations, evaluated per track and tau in place;
         composited into channel ``ch`` of ``out`` [B, C, N, N] by maximum (zeros: D_t alone; S_t: C_t).
         Environments ``first, first + stride, ...`` (see :func:`dugmr._numba.run_chunked`)."""
-        cap, iso_v, sig_a, eps, lmin, chi2 = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+        cap, iso_v, sig_a, eps = prm[_SPEED_CAP], prm[_ISOTROPIC_SPEED], prm[_SIGMA_A], prm[_EPS]
+        lmin, chi2 = prm[_LAMBDA_MIN], prm[_CHI2_MAX]
         n_env, n_trk = mean.shape[0], mean.shape[1]
         best = np.full((n, n), np.inf)
         box = np.array([n, -1, n, -1])
@@ -242,10 +253,12 @@ if NUMBA:
                 k = min(1.0, cap / max(sp, 1e-9))
                 if sp < iso_v:
                     ex, ey = 1.0, 0.0
-                    sa_p, sa_q, sv_p, sv_q, lm_p, lm_q = prm[12], prm[12], prm[13], prm[13], prm[14], prm[14]
+                    sa_p, sv_p, lm_p = prm[_ISO_S_A], prm[_ISO_S_V], prm[_ISO_LAMBDA_MAX]
+                    sa_q, sv_q, lm_q = sa_p, sv_p, lm_p
                 else:
                     ex, ey = vx / max(sp, 1e-9), vy / max(sp, 1e-9)
-                    sa_p, sa_q, sv_p, sv_q, lm_p, lm_q = prm[6], prm[7], prm[8], prm[9], prm[10], prm[11]
+                    sa_p, sa_q, sv_p, sv_q = prm[_S_A_PAR], prm[_S_A_PERP], prm[_S_V_PAR], prm[_S_V_PERP]
+                    lm_p, lm_q = prm[_LAMBDA_MAX_PAR], prm[_LAMBDA_MAX_PERP]
                 qx, qy = -ey, ex
                 # T_v = sqrt(sv_p) e e^T + sqrt(sv_q) q q^T (symmetric)
                 a_p, a_q = math.sqrt(sv_p), math.sqrt(sv_q)
@@ -422,24 +435,13 @@ def _taus(taus: tuple[float, ...]) -> np.ndarray:
 
 
 def _dugm_params(cfg: PredictionConfig) -> np.ndarray:
+    """The constants of ``_dugm_kernel`` in ``DUGM_PARAMS`` order (``*_par`` / ``*_perp``: the two directional
+    scales, ``iso_*``: the isotropic branch's, :attr:`PredictionConfig.isotropic`)."""
     sa_i, sv_i, lm_i = cfg.isotropic
-    return np.array(
-        [
-            cfg.speed_cap,
-            cfg.isotropic_speed,
-            cfg.sigma_a,
-            cfg.eps,
-            cfg.lambda_min,
-            cfg.chi2_max,
-            cfg.s_a[0],
-            cfg.s_a[1],
-            cfg.s_v[0],
-            cfg.s_v[1],
-            cfg.lambda_max[0],
-            cfg.lambda_max[1],
-            sa_i,
-            sv_i,
-            lm_i,
-        ],
-        dtype=np.float64,
-    )
+    values = {
+        "speed_cap": cfg.speed_cap, "isotropic_speed": cfg.isotropic_speed, "sigma_a": cfg.sigma_a, "eps": cfg.eps,
+        "lambda_min": cfg.lambda_min, "chi2_max": cfg.chi2_max, "s_a_par": cfg.s_a[0], "s_a_perp": cfg.s_a[1],
+        "s_v_par": cfg.s_v[0], "s_v_perp": cfg.s_v[1], "lambda_max_par": cfg.lambda_max[0],
+        "lambda_max_perp": cfg.lambda_max[1], "iso_s_a": sa_i, "iso_s_v": sv_i, "iso_lambda_max": lm_i,
+    }
+    return pack_params(DUGM_PARAMS, values, "dugm parameters")

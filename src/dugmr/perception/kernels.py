@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from dugmr import _atomics
-from dugmr._numba import run_chunked
+from dugmr._numba import pack_params, run_chunked
 
 if TYPE_CHECKING:
     from dugmr.perception.config import TrackerConfig
@@ -51,15 +51,16 @@ _I_NAMES = (
     "max_gap_beams", "min_points", "max_points", "max_clusters", "birth_hits", "max_misses", "require_motion",
     "fit_iters", "map_on", "map_size", "map_keep", "map_persist", "map_gap", "unproven_max_misses",
 )
-# Indices into the parameter vectors (module constants: numba folds them into the kernel).
+# Indices into the parameter vectors, each the upper-case name of its slot (module constants: numba folds them
+# into the kernel; tests/test_kernel_params.py checks them against the names).
 (_RANGE_MAX, _LAMBDA, _SIGMA_R, _MIN_BREAK, _MIN_WIDTH, _MAX_WIDTH, _STRAIGHT_ABS, _STRAIGHT_REL, _RADIUS_MIN,
  _RADIUS_MAX, _MEAS_STD, _MEAS_STD_PER_M, _INIT_POS_STD, _INIT_VEL_STD, _GATE_CHI2, _GATE_MAX_DIST,
  _BIRTH_MIN_DIST, _MOVING_DIST, _MOVING_SPEED, _MOVING_CHI2, _DT, _STRAIGHT_MIN_WIDTH, _MOTION_GRACE,
  _FIT_RADIUS, _MAP_RES, _MAP_FRACTION) = range(
     len(_F_NAMES)
 )
-(_MAX_GAP, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS, _MAP_ON,
- _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MISSES) = range(
+(_MAX_GAP_BEAMS, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS,
+ _MAP_ON, _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MAX_MISSES) = range(
     len(_I_NAMES)
 )
 
@@ -85,7 +86,8 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "map_size": sm.size, "map_keep": round(sm.keep / cfg.dt), "map_persist": round(sm.persist / cfg.dt),
         "map_gap": round(sm.gap / cfg.dt), "unproven_max_misses": a.unproven_max_misses,
     }
-    return (np.array([fv[n] for n in _F_NAMES], dtype=np.float64), np.array([iv[n] for n in _I_NAMES], dtype=np.int64))
+    fp = pack_params(_F_NAMES, fv, "tracker params (float)")
+    return fp, pack_params(_I_NAMES, iv, "tracker params (int)", np.int64)
 
 
 # Added to cell coordinates before truncation so that truncation is floor() (the tracking module's constant).
@@ -128,7 +130,7 @@ if AVAILABLE:
         min_w, max_w, s_abs, s_rel = fp[_MIN_WIDTH], fp[_MAX_WIDTH], fp[_STRAIGHT_ABS], fp[_STRAIGHT_REL]
         rad_min, rad_max, s_minw = fp[_RADIUS_MIN], fp[_RADIUS_MAX], fp[_STRAIGHT_MIN_WIDTH]
         rho, fit_iters = fp[_FIT_RADIUS], ip[_FIT_ITERS]
-        max_gap, min_pts, max_pts, kmax = ip[_MAX_GAP], ip[_MIN_POINTS], ip[_MAX_POINTS], ip[_MAX_CLUSTERS]
+        max_gap, min_pts, max_pts, kmax = ip[_MAX_GAP_BEAMS], ip[_MIN_POINTS], ip[_MAX_POINTS], ip[_MAX_CLUSTERS]
         g, keep_steps, persist_steps, gap_steps = ip[_MAP_SIZE], ip[_MAP_KEEP], ip[_MAP_PERSIST], ip[_MAP_GAP]
         inv_res = 1.0 / fp[_MAP_RES]
         valid = wb[0]
@@ -379,7 +381,7 @@ if AVAILABLE:
         mov_d, mov_v, mov_chi2 = fp[_MOVING_DIST], fp[_MOVING_SPEED], fp[_MOVING_CHI2]
         dt, grace = fp[_DT], fp[_MOTION_GRACE]
         birth_hits, max_miss, req_motion = ip[_BIRTH_HITS], ip[_MAX_MISSES], ip[_REQUIRE_MOTION]
-        map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MISSES], fp[_MAP_FRACTION]
+        map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MAX_MISSES], fp[_MAP_FRACTION]
         tmp, cost, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a = sc
         if not active[b]:
             for k in range(kmax):

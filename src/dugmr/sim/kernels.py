@@ -1,6 +1,6 @@
 """Compiled CPU kernels (numba, ``parallel=True`` over environments).
 
-Two hot spots of the simulator run here when numba is installed and tensors live on the CPU:
+The simulator's hot spots run here when numba is installed and tensors live on the CPU:
 
 * :func:`raycast`: the LiDAR. Instead of testing every beam against every primitive (``B*R*(S+C)``), each
   segment or circle is tested only against the beams inside the angular interval it subtends from the
@@ -8,14 +8,16 @@ Two hot spots of the simulator run here when numba is installed and tensors live
   equals :func:`dugmr.sim.geometry.raycast_torch` (tested on random scenes).
 * :func:`plan`: the planner's cost-to-go field by Dijkstra (binary heap) and the look-ahead table; equal
   to the Jacobi relaxation in :mod:`dugmr.sim.planner` (same 8-connected graph, same fixed point).
-* :func:`cell_costs`, :func:`ped_step`, :func:`push_out`: planner costs, the fused social-force step and
-  the wall projection of pedestrians, equal to their torch references.
+* :func:`cell_costs`, :func:`ped_step` (with the wall projection :func:`_push_out_near`),
+  :func:`robot_step`, :func:`scan_noise`: planner costs, the fused social-force and robot steps and the scan
+  noise, equal to their torch references (docs/architecture.md, section 5, lists each pair and its test).
 
 Tensors are shared with numpy without copies.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import Any
@@ -23,7 +25,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from dugmr._numba import parallel_chunks, run_chunked
+from dugmr._numba import pack_params, parallel_chunks, run_chunked
+from dugmr.rewards import NOMINAL_TERMS
 
 try:  # numba is a declared dependency, but the torch path must keep working without it.
     import numba
@@ -36,6 +39,46 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     AVAILABLE = False
 
 _FORCE_CUTOFF = 20.0  # obstacle forces below exp(-20) of A_w are not evaluated (see _ped_step_kernel)
+
+# --- Named parameter slots --------------------------------------------------------------------------------
+# Each fused step reads its constants from one float64 vector; its packer builds the vector from the names
+# below (dugmr._numba.pack_params: every slot written once) and the kernel reads slot i through the constant
+# bound to names[i] (module ints: numba folds them in). Names and constants live in this file because numba's
+# cache watches only the source file of a kernel: constants imported from elsewhere could stay frozen stale.
+# tests/test_kernel_params.py checks that every constant equals the index of its name.
+
+# robot_step_params: robot, terminations, nominal reward (rewards.RewardConfig fields), planner grid.
+ROBOT_PARAMS = (
+    "v_max", "w_max", "acc_v", "acc_w", "dt", "radius", "collision_distance", "goal_tolerance", "max_steps",
+    "progress", "goal", "collision", "timeout", "near", "near_range", "near_anchor", "close", "close_speed",
+    "reg_const", "reg_turn", "reg_turn_free", "reg_slow", "reg_slow_speed", "reg_dv", "reg_dv_scale", "reg_dw",
+    "reg_dw_scale", "plan_resolution", "plan_rows", "plan_cols",
+)
+(_R_V_MAX, _R_W_MAX, _R_ACC_V, _R_ACC_W, _R_DT, _R_RADIUS, _R_COLLISION_DISTANCE, _R_GOAL_TOLERANCE, _R_MAX_STEPS,
+ _R_PROGRESS, _R_GOAL, _R_COLLISION, _R_TIMEOUT, _R_NEAR, _R_NEAR_RANGE, _R_NEAR_ANCHOR, _R_CLOSE, _R_CLOSE_SPEED,
+ _R_REG_CONST, _R_REG_TURN, _R_REG_TURN_FREE, _R_REG_SLOW, _R_REG_SLOW_SPEED, _R_REG_DV, _R_REG_DV_SCALE, _R_REG_DW,
+ _R_REG_DW_SCALE, _R_PLAN_RESOLUTION, _R_PLAN_ROWS, _R_PLAN_COLS) = range(len(ROBOT_PARAMS))
+
+# pedestrians.ped_params: the social-force constants, each the PedestrianConfig field of the same name. A new
+# constant: its name here (anywhere in the tuple), its _P_ constant in the same place below, the field in
+# PedestrianConfig, and prm[_P_<NAME>] in _ped_step_kernel.
+PED_PARAMS = (
+    "tau", "agent_strength", "agent_range", "anisotropy", "robot_strength", "wall_strength", "wall_range",
+    "max_speed_factor", "waypoint_tolerance", "evasion", "slide", "robot_range",
+)
+(_P_TAU, _P_AGENT_STRENGTH, _P_AGENT_RANGE, _P_ANISOTROPY, _P_ROBOT_STRENGTH, _P_WALL_STRENGTH, _P_WALL_RANGE,
+ _P_MAX_SPEED_FACTOR, _P_WAYPOINT_TOLERANCE, _P_EVASION, _P_SLIDE, _P_ROBOT_RANGE) = range(len(PED_PARAMS))
+
+# Rows of robot_step's reward-term output: rewards.NOMINAL_TERMS. The row constants are spelled here (the cache
+# reason above) and the names checked against the term list at import, so a term added, renamed or moved there
+# fails here instead of landing in a stale row; the output's height is len(NOMINAL_TERMS).
+ROBOT_TERMS = ("progress", "goal", "collision", "timeout", "near", "close", "reg")
+if ROBOT_TERMS != NOMINAL_TERMS:  # pragma: no cover - a guard for edits of rewards.py
+    raise RuntimeError(
+        f"sim/kernels.py:ROBOT_TERMS {ROBOT_TERMS} must equal rewards.NOMINAL_TERMS {NOMINAL_TERMS}: "
+        "update _robot_step_kernel's reward terms and their _T_ rows"
+    )
+_T_PROGRESS, _T_GOAL, _T_COLLISION, _T_TIMEOUT, _T_NEAR, _T_CLOSE, _T_REG = range(len(NOMINAL_TERMS))
 
 if AVAILABLE:
 
@@ -267,53 +310,11 @@ if AVAILABLE:
                                 out[b, r, c] = 1.0 + extra * math.exp(-(best - blocked) / scale)
 
     @njit(cache=True, inline="always")
-    def _push_out_one(px, py, r, b, seg, seg_mask, circ, circ_mask, passes):  # pragma: no cover
-        for _ in range(passes):
-            sx = 0.0
-            sy = 0.0
-            for s in range(seg.shape[1]):
-                if not seg_mask[b, s]:
-                    continue
-                dx, dy = _seg_offset(px, py, seg, b, s)
-                d2 = dx * dx + dy * dy
-                if d2 < r * r:
-                    d = math.sqrt(d2)
-                    f = (r - d) / max(d, 1e-6)
-                    sx += f * dx
-                    sy += f * dy
-            px += sx
-            py += sy
-            sx = 0.0
-            sy = 0.0
-            for k in range(circ.shape[1]):
-                if not circ_mask[b, k]:
-                    continue
-                dx = px - circ[b, k, 0]
-                dy = py - circ[b, k, 1]
-                d = math.sqrt(dx * dx + dy * dy)
-                if d < r + circ[b, k, 2]:
-                    f = (r + circ[b, k, 2] - d) / max(d, 1e-6)
-                    sx += f * dx
-                    sy += f * dy
-            px += sx
-            py += sy
-        return px, py
-
-    @njit(parallel=True, cache=True)
-    def _push_out_kernel(pos, radius, seg, seg_mask, circ, circ_mask, passes, out):  # pragma: no cover
-        n_env, n_ped = pos.shape[0], pos.shape[1]
-        for b in prange(n_env):
-            for i in range(n_ped):
-                px, py = _push_out_one(
-                    pos[b, i, 0], pos[b, i, 1], radius[b, i], b, seg, seg_mask, circ, circ_mask, passes
-                )
-                out[b, i, 0] = px
-                out[b, i, 1] = py
-
-    @njit(cache=True, inline="always")
     def _push_out_near(ox, oy, px, py, r, b, s_ax, s_ay, s_ex, s_ey, s_inv, seg_d2, circ, circ_d):  # pragma: no cover
-        """:func:`_push_out_one` (2 passes) for a body that moved from (ox, oy) to (px, py).
+        """Two passes of :func:`dugmr.sim.pedestrians.push_out_torch` (walls, then static circles) for one body
+        of environment ``b`` that moved from (ox, oy) to (px, py); returns the projected (px, py).
 
+        ``s_ax, s_ay, s_ex, s_ey, s_inv``: the environment's segments as origin, edge and 1 / |edge|^2.
         ``seg_d2`` / ``circ_d`` are squared segment distances / circle-centre distances at (ox, oy) (``inf``
         for padding). Distance to a segment or point is 1-Lipschitz, so a primitive farther than
         ``r + |p - o|`` from the old position cannot touch the body: it is skipped without changing the result.
@@ -495,11 +496,12 @@ if AVAILABLE:
         o_terms,
         o_local_goal,
     ):  # pragma: no cover
-        # prm: see robot_step_params. The actions must be finite (NavEnv checks them before anything moves).
-        v_max, w_max, acc_v, acc_w, dt, rad = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
-        col_d, goal_tol, max_steps = prm[6], prm[7], prm[8]
-        res = np.float32(prm[27])
-        rows, cols = int(prm[28]), int(prm[29])
+        # prm: see robot_step_params (ROBOT_PARAMS). The actions must be finite (NavEnv checks them first).
+        v_max, w_max, acc_v, acc_w, dt = prm[_R_V_MAX], prm[_R_W_MAX], prm[_R_ACC_V], prm[_R_ACC_W], prm[_R_DT]
+        rad, col_d, goal_tol = prm[_R_RADIUS], prm[_R_COLLISION_DISTANCE], prm[_R_GOAL_TOLERANCE]
+        max_steps = prm[_R_MAX_STEPS]
+        res = np.float32(prm[_R_PLAN_RESOLUTION])
+        rows, cols = int(prm[_R_PLAN_ROWS]), int(prm[_R_PLAN_COLS])
         n_env = action.shape[0]
         for b in range(n_env):
             # robot.action_to_command, robot.rate_limit (commands kept in float32, as stored)
@@ -568,19 +570,21 @@ if AVAILABLE:
             ly = local_goal[b, 1]
             d_before = math.sqrt((x - lx) ** 2 + (y - ly) ** 2)
             d_after = math.sqrt((xn - lx) ** 2 + (yn - ly) ** 2)
-            o_terms[0, b] = prm[9] * (d_before - d_after)
-            o_terms[1, b] = prm[10] if reached else 0.0
-            o_terms[2, b] = prm[11] if collided else 0.0
-            o_terms[3, b] = prm[12] if timed_out else 0.0
-            o_terms[4, b] = prm[13] * min(1.0, max(0.0, (prm[14] - c_after) / (prm[14] - prm[15])))
+            o_terms[_T_PROGRESS, b] = prm[_R_PROGRESS] * (d_before - d_after)
+            o_terms[_T_GOAL, b] = prm[_R_GOAL] if reached else 0.0
+            o_terms[_T_COLLISION, b] = prm[_R_COLLISION] if collided else 0.0
+            o_terms[_T_TIMEOUT, b] = prm[_R_TIMEOUT] if timed_out else 0.0
+            near_range = prm[_R_NEAR_RANGE]
+            phi = (near_range - c_after) / (near_range - prm[_R_NEAR_ANCHOR])
+            o_terms[_T_NEAR, b] = prm[_R_NEAR] * min(1.0, max(0.0, phi))
             dec = max(clearance_before[b] - c_after, 0.0)
-            o_terms[5, b] = prm[16] * min(1.0, max(0.0, dec / (prm[17] * dt)))
-            o_terms[6, b] = (
-                prm[18]
-                + prm[19] * max(abs(w) - prm[20], 0.0)
-                + (prm[21] if v <= np.float32(prm[22]) else 0.0)
-                + prm[23] * abs(v - pv) / (prm[24] * dt)
-                + prm[25] * abs(w - pw) / (prm[26] * dt)
+            o_terms[_T_CLOSE, b] = prm[_R_CLOSE] * min(1.0, max(0.0, dec / (prm[_R_CLOSE_SPEED] * dt)))
+            o_terms[_T_REG, b] = (
+                prm[_R_REG_CONST]
+                + prm[_R_REG_TURN] * max(abs(w) - prm[_R_REG_TURN_FREE], 0.0)
+                + (prm[_R_REG_SLOW] if v <= np.float32(prm[_R_REG_SLOW_SPEED]) else 0.0)
+                + prm[_R_REG_DV] * abs(v - pv) / (prm[_R_REG_DV_SCALE] * dt)
+                + prm[_R_REG_DW] * abs(w - pw) / (prm[_R_REG_DW_SCALE] * dt)
             )
             # Planner.local_goal at the new position (cell arithmetic in float32, as in torch)
             c = min(max(int(math.floor(np.float32(np.float32(xn) - origin[b, 0]) / res)), 0), cols - 1)
@@ -634,9 +638,11 @@ if AVAILABLE:
         o_dir,
         o_timer,
     ):  # pragma: no cover
-        # prm: tau, A, B, lambda, A_r, A_w, B_w, max_speed_factor, waypoint_tolerance, evasion, slide
-        tau, a_p, b_p, lam, a_r = prm[0], prm[1], prm[2], prm[3], prm[4]
-        a_w, b_w, cap_f, tol, ev, sl, b_r = prm[5], prm[6], prm[7], prm[8], prm[9], prm[10], prm[11]
+        # prm: see pedestrians.ped_params (PED_PARAMS).
+        tau, a_p, b_p = prm[_P_TAU], prm[_P_AGENT_STRENGTH], prm[_P_AGENT_RANGE]
+        lam, a_r, b_r = prm[_P_ANISOTROPY], prm[_P_ROBOT_STRENGTH], prm[_P_ROBOT_RANGE]
+        a_w, b_w, cap_f = prm[_P_WALL_STRENGTH], prm[_P_WALL_RANGE], prm[_P_MAX_SPEED_FACTOR]
+        tol, ev, sl = prm[_P_WAYPOINT_TOLERANCE], prm[_P_EVASION], prm[_P_SLIDE]
         n_env, n_ped = pos.shape[0], pos.shape[1]
         n_seg, n_circ = seg.shape[1], circ.shape[1]
         for b in range(first, n_env, stride):  # environments first, first + stride, ... (run_chunked)
@@ -969,21 +975,6 @@ def cell_costs(
     return torch.from_numpy(out)
 
 
-def push_out(
-    pos: torch.Tensor,
-    radius: torch.Tensor,
-    segments: torch.Tensor,
-    seg_mask: torch.Tensor,
-    circles: torch.Tensor,
-    circ_mask: torch.Tensor,
-    passes: int = 2,
-) -> torch.Tensor:
-    """Positions [B, P, 2] projected out of walls and static circles (``passes`` rounds)."""
-    out = np.empty(tuple(pos.shape), dtype=np.float32)
-    _push_out_kernel(_np(pos), _np(radius), _np(segments), _np(seg_mask), _np(circles), _np(circ_mask), passes, out)
-    return torch.from_numpy(out)
-
-
 def plan(cost: torch.Tensor, goal_rc: torch.Tensor, hops: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Dijkstra cost-to-go [k, H, W] and the cell ``hops`` steps down the path [k, H*W] (flat index)."""
     c = cost.detach().to(torch.float64).contiguous().numpy()
@@ -998,8 +989,8 @@ def ped_step(
     state: dict[str, torch.Tensor], robot_xy: torch.Tensor, robot_radius: float, prm: Any, dt: float
 ) -> dict[str, torch.Tensor]:
     """Fused social-force step including the wall projection; new pos, vel, wp, dir, timer tensors."""
-    if len(prm) != 12:  # numba does not bounds-check: a short parameter list would read garbage
-        raise ValueError(f"ped_step needs 12 parameters, got {len(prm)}")
+    if len(prm) != len(PED_PARAMS):  # numba does not bounds-check: a short parameter list would read garbage
+        raise ValueError(f"ped_step needs {len(PED_PARAMS)} parameters (PED_PARAMS), got {len(prm)}")
     pos = state["ped_pos"]
     o_pos = np.empty(tuple(pos.shape), dtype=np.float32)
     o_vel = np.empty_like(o_pos)
@@ -1055,7 +1046,7 @@ def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.nda
         "steps": np.empty(b, dtype=np.int64),
         "clearance": np.empty(b, dtype=np.float32),
         "flags": np.empty((3, b), dtype=np.bool_),
-        "terms": np.empty((7, b), dtype=np.float32),
+        "terms": np.empty((len(NOMINAL_TERMS), b), dtype=np.float32),  # rows: NOMINAL_TERMS
         "local_goal_w": np.empty((b, 2), dtype=np.float32),
     }
     _robot_step_kernel(
@@ -1082,12 +1073,14 @@ def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.nda
 
 
 def robot_step_params(cfg: Any) -> np.ndarray:
-    """The constants of :func:`robot_step` from an ``EnvConfig`` (robot, terminations, reward, planner)."""
-    r, rw, pl = cfg.robot, cfg.reward, cfg.planner
-    return np.asarray(
-        [r.v_max, r.w_max, r.acc_v, r.acc_w, cfg.dt, r.radius, cfg.collision_distance, cfg.goal_tolerance]
-        + [cfg.max_steps, rw.progress, rw.goal, rw.collision, rw.timeout, rw.near, rw.near_range, rw.near_anchor]
-        + [rw.close, rw.close_speed, rw.reg_const, rw.reg_turn, rw.reg_turn_free, rw.reg_slow, rw.reg_slow_speed]
-        + [rw.reg_dv, rw.reg_dv_scale, rw.reg_dw, rw.reg_dw_scale, pl.resolution, pl.size[0], pl.size[1]],
-        dtype=np.float64,
-    )
+    """The constants of :func:`robot_step` from an ``EnvConfig`` (robot, terminations, reward, planner), in
+    ``ROBOT_PARAMS`` order; every ``RewardConfig`` field has the slot of its name."""
+    r, pl = cfg.robot, cfg.planner
+    values = {
+        "v_max": r.v_max, "w_max": r.w_max, "acc_v": r.acc_v, "acc_w": r.acc_w, "dt": cfg.dt, "radius": r.radius,
+        "collision_distance": cfg.collision_distance, "goal_tolerance": cfg.goal_tolerance,
+        "max_steps": cfg.max_steps, "plan_resolution": pl.resolution, "plan_rows": pl.size[0],
+        "plan_cols": pl.size[1],
+    }
+    reward = {f.name: getattr(cfg.reward, f.name) for f in dataclasses.fields(cfg.reward)}
+    return pack_params(ROBOT_PARAMS, dict(**values, **reward), "robot_step_params")  # dict(): no name twice

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from dugmr._numba import pack_params
 from dugmr.sim import kernels
 from dugmr.sim.config import PedestrianConfig
 from dugmr.sim.geometry import closest_point_on_segments
@@ -38,24 +39,9 @@ def _evade(n: torch.Tensor, k: float) -> torch.Tensor:
 
 
 def ped_params(cfg: PedestrianConfig) -> np.ndarray:
-    """The social-force constants in the order :func:`dugmr.sim.kernels.ped_step` reads them."""
-    return np.asarray(
-        [
-            cfg.tau,
-            cfg.agent_strength,
-            cfg.agent_range,
-            cfg.anisotropy,
-            cfg.robot_strength,
-            cfg.wall_strength,
-            cfg.wall_range,
-            cfg.max_speed_factor,
-            cfg.waypoint_tolerance,
-            cfg.evasion,
-            cfg.slide,
-            cfg.robot_range,
-        ],
-        dtype=np.float64,
-    )
+    """The social-force constants for :func:`dugmr.sim.kernels.ped_step`: slot ``kernels.PED_PARAMS.index(n)``
+    holds the field ``n`` of ``cfg`` (a new constant: see the comment at ``PED_PARAMS``)."""
+    return pack_params(kernels.PED_PARAMS, {n: getattr(cfg, n) for n in kernels.PED_PARAMS}, "ped_params")
 
 
 def step_pedestrians(

@@ -280,6 +280,45 @@ def test_scan_validity_and_noise():
         assert (fin & valid_true).sum() >= 0.9 * valid_true.sum()
 
 
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="no numba")
+def test_scan_noise_kernel_equals_the_torch_branch(monkeypatch):
+    """kernels.scan_noise (NavEnv._scan's numba path) against _scan's torch branch on the same true ranges and
+    random draws: ranges around both limits, no returns (inf), noise up to 0.1 m, dropout up to 50 %."""
+    b = 16
+    env = NavEnv(EnvConfig(backend="numba"), num_envs=b, seed=1)
+    env.reset()
+    lid, s = env.cfg.lidar, env.world_state()
+    g = torch.Generator().manual_seed(4)
+    r = lid.num_beams
+    lo, hi = lid.range_min - 0.1, lid.range_max + 0.4
+    true = lo + (hi - lo) * torch.rand(b, r, generator=g)
+    true[torch.rand(b, r, generator=g) < 0.1] = math.inf
+    s["noise_std"] = 0.1 * torch.rand(b, generator=g)
+    s["dropout"] = 0.5 * torch.rand(b, generator=g)
+    monkeypatch.setattr(geometry, "raycast", lambda *args, **kwargs: true.clone())  # only the noise differs
+    rng = env._rng.get_state()
+    out = {}
+    for fused in (False, True):
+        env._use_numba = fused
+        env._rng.set_state(rng)
+        out[fused] = env._scan(None)
+    env._rng.set_state(rng)  # the draws of _scan (it draws noise, then the dropout uniforms)
+    noisy = true + torch.randn(b, r, generator=env._rng) * s["noise_std"][:, None]
+    dropped = torch.rand(b, r, generator=env._rng) < s["dropout"][:, None]
+    fin = torch.isfinite(true)
+    assert (fin & dropped).any() and (fin & (noisy < lid.range_min)).any() and (fin & (noisy > lid.range_max)).any()
+    # A float32 sum on both paths; the limits are compared in float32 (torch) and float64 (numba), so a value
+    # within rounding of a limit may fall either way: only those may disagree on validity.
+    edge = ((noisy - lid.range_min).abs() < 1e-5) | ((noisy - lid.range_max).abs() < 1e-5)
+    t, n = out[False], out[True]
+    assert ((torch.isfinite(t) == torch.isfinite(n)) | edge).all()
+    assert torch.isfinite(n).float().mean() > 0.3
+    both = torch.isfinite(t) & torch.isfinite(n)
+    torch.testing.assert_close(n[both], t[both], rtol=0, atol=2e-6)  # 2 ulps at 8 m
+    for x in (t, n):
+        assert (x[~torch.isfinite(x)] == math.inf).all()  # an invalid beam reads +inf, never NaN
+
+
 def test_odom_goals_and_clearance_consistent_with_state():
     env = NavEnv(EnvConfig(), num_envs=4, seed=6)
     for td in live(env, actions(5, 4)):
@@ -378,6 +417,39 @@ def test_fused_step_equals_torch_step():
             o["_reset"] = o["done"]
             tds.append(e.reset(o) if o["done"].any() else o)
     assert seen.all(), seen  # every termination kind went through both paths
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="no numba")
+def test_fused_step_term_rows_are_the_nominal_terms():
+    """kernels.robot_step writes one reward-term row per rewards.NOMINAL_TERMS entry, in that order: row i
+    equals the rewards function of term i on the kernel's own pose, flags, clearance and command."""
+    env = NavEnv(EnvConfig(backend="numba", max_steps=1), num_envs=4, seed=2)
+    env.reset()
+    s, cfg = env.world_state(), env.cfg
+    s["pose"][0, :2] = s["goal"][0]  # reaches its goal
+    s["pose"][1] = _side_wall_pose(s, 1, 0.15)  # collides; 2 and 3 time out (max_steps=1)
+    s["clearance"] = s["clearance"] + 0.05  # a clearance decrease for the close term
+    out = kernels.robot_step(s, torch.tensor([[1.0, 0.3]]).expand(4, 2), kernels.robot_step_params(cfg))
+    rc, dt, lg = cfg.reward, cfg.dt, s["local_goal_w"]
+    reached, collided, timed_out = out["flags"]
+    assert reached.tolist() == [True, False, False, False] and collided.tolist() == [False, True, False, False]
+    assert timed_out.tolist() == [False, False, True, True]
+    d_before = torch.linalg.vector_norm(s["pose"][:, :2] - lg, dim=-1)
+    expected = {
+        "progress": rewards.progress(d_before, torch.linalg.vector_norm(out["pose"][:, :2] - lg, dim=-1), rc),
+        "goal": rewards.goal(reached, rc),
+        "collision": rewards.collision(collided, rc),
+        "timeout": rewards.timeout(timed_out, rc),
+        "near": rewards.near(out["clearance"], rc),
+        "close": rewards.close(s["clearance"], out["clearance"], dt, rc),
+        "reg": rewards.regularization(out["command"], s["command"], dt, rc),
+    }
+    assert out["terms"].shape == (len(rewards.NOMINAL_TERMS), 4)
+    rows = torch.stack([expected[name] for name in rewards.NOMINAL_TERMS])
+    # every row differs from every other one: a misplaced row cannot match by accident
+    assert all(not torch.allclose(rows[i], rows[j], atol=1e-3) for i in range(len(rows)) for j in range(i))
+    for i, name in enumerate(rewards.NOMINAL_TERMS):
+        torch.testing.assert_close(out["terms"][i], rows[i], atol=2e-5, rtol=1e-5, msg=name)
 
 
 def test_out_of_range_action_is_clipped():

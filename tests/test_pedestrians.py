@@ -11,6 +11,7 @@ import torch
 from dugmr.sim import kernels
 from dugmr.sim.config import EnvConfig, PedestrianConfig
 from dugmr.sim.env import NavEnv
+from dugmr.sim.geometry import closest_point_on_segments
 from dugmr.sim.pedestrians import push_out_torch, static_force_torch, step_pedestrians
 
 PC = PedestrianConfig()
@@ -216,14 +217,42 @@ def test_step_pedestrians_torch_equals_numba(seed):
 
 
 @needs_numba
-@pytest.mark.parametrize("seed", [0, 1])
-def test_push_out_kernel_equals_torch(seed):
-    s = random_state(seed, b=8, p=6)
-    geo = (s["segments"], s["seg_mask"], s["circles"], s["circ_mask"])
-    a = kernels.push_out(s["ped_pos"], s["ped_radius"], *geo)
-    t = push_out_torch(s["ped_pos"], s["ped_radius"], *geo)
-    assert (a - s["ped_pos"]).abs().max() > 0.01  # some were actually pushed
-    torch.testing.assert_close(a, t, rtol=1e-5, atol=1e-5)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_push_out_near_equals_torch(seed):
+    """kernels._push_out_near (the wall projection inside ped_step, which skips the primitives too far from the
+    old position to be touched) against push_out_torch (2 passes over every primitive), body by body."""
+    s = random_state(seed, b=8, p=6, s=16, c=4)
+    g = torch.Generator().manual_seed(seed + 50)
+    old = s["ped_pos"].double()
+    new = old + (torch.rand(old.shape, generator=g, dtype=torch.float64) - 0.5) * 0.6  # moves up to 0.42 m
+    radius = s["ped_radius"].double()
+    seg, circ = s["segments"].double(), s["circles"].double()
+    ref = push_out_torch(new, radius, seg, s["seg_mask"], circ, s["circ_mask"], passes=2)
+    # The kernel's inputs, built as _ped_step_kernel builds them: the segment tables of each environment and
+    # the squared segment / circle-centre distances at the old position (inf for padding).
+    q = closest_point_on_segments(old, seg)  # [B, P, S, 2]
+    seg_d2 = torch.where(s["seg_mask"][:, None], ((old[:, :, None] - q) ** 2).sum(-1), torch.inf)
+    circ_d = torch.linalg.vector_norm(old[:, :, None] - circ[:, None, :, :2], dim=-1)
+    circ_d = torch.where(s["circ_mask"][:, None], circ_d, torch.inf)
+    a, e = seg[..., :2], seg[..., 2:] - seg[..., :2]
+    inv = 1.0 / (e**2).sum(-1).clamp_min(1e-9)
+    got = torch.empty_like(ref)
+    skipped = 0
+    for b in range(old.shape[0]):
+        tables = [t[b].contiguous().numpy() for t in (a[..., 0], a[..., 1], e[..., 0], e[..., 1], inv)]
+        for i in range(old.shape[1]):
+            o, p = old[b, i].tolist(), new[b, i].tolist()
+            lim = float(radius[b, i]) + math.dist(o, p)
+            skipped += int((seg_d2[b, i] > lim * lim).sum())
+            got[b, i] = torch.tensor(
+                kernels._push_out_near(
+                    *o, *p, float(radius[b, i]), b, *tables, seg_d2[b, i].numpy(), circ.numpy(), circ_d[b, i].numpy()
+                ),
+                dtype=torch.float64,
+            )
+    assert skipped > 0  # the pruning was exercised
+    assert (ref - new).abs().amax(-1).gt(0.01).sum() >= 5  # and bodies were pushed out
+    torch.testing.assert_close(got, ref, rtol=0, atol=1e-9)  # float64 on both sides, different sum orders
 
 
 @needs_numba

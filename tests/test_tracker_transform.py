@@ -13,8 +13,9 @@ from torchrl.envs.utils import check_env_specs
 from dugmr import make_env
 from dugmr.perception import Tracker, TrackerCore
 from dugmr.perception import kernels as perception_kernels
+from dugmr.perception.kernels import _STATE_ORDER
 from dugmr.perception.synthetic import odom_of, scan_of
-from dugmr.perception.tracking import OUTPUT_KEYS
+from dugmr.perception.tracking import OUTPUT_KEYS, TrackState
 
 M = 16
 
@@ -118,6 +119,38 @@ def test_batched_equals_per_environment(inputs):
 #   rollout keeps every decision clear of rounding: the torch reference on inputs perturbed by a relative
 #   PERTURBATION (~4.5e6 ulps, far beyond any rounding difference between the backends) decides the same.
 PERTURBATION = 1e-9
+
+
+def _scrambled_state(b: int, m: int, cells: int, seed: int) -> TrackState:
+    """A state with every element set to a random value (no fill value by accident)."""
+    st = TrackState.empty(b, m, cells)
+    g = torch.Generator().manual_seed(seed)
+    for t in st.tensors().values():
+        if t.dtype == torch.bool:
+            t.copy_(torch.rand(t.shape, generator=g) < 0.5)
+        elif t.dtype.is_floating_point:
+            t.copy_(torch.randn(t.shape, generator=g, dtype=t.dtype) + 3.0)
+        else:
+            t.copy_(torch.randint(1, 1000, t.shape, generator=g))
+    return st
+
+
+@pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
+@pytest.mark.parametrize("mask", [None, [True, False, True, True, False], [False] * 5])
+def test_reset_kernel_equals_track_state_reset(mask):
+    """perception.kernels.reset (the numba path of TrackerCore.reset) against TrackState.reset_: the same fill
+    values in the masked environments, the others untouched (assignments only: compared exactly)."""
+    m = None if mask is None else torch.tensor(mask)
+    ref, got = _scrambled_state(5, 4, 10, seed=3), _scrambled_state(5, 4, 10, seed=3)
+    before = ref.clone()
+    ref.reset_(m)
+    perception_kernels.reset((None,) * 5 + tuple(t.numpy() for t in (getattr(got, k) for k in _STATE_ORDER)), m)
+    empty = TrackState.empty(5, 4, 10)
+    rows = torch.ones(5, dtype=torch.bool) if m is None else m
+    for k, v in got.tensors().items():
+        assert torch.equal(v, getattr(ref, k)), k
+        assert torch.equal(v[rows], getattr(empty, k)[rows]), k  # the empty state's values
+        assert torch.equal(v[~rows], getattr(before, k)[~rows]), k
 
 
 @pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")

@@ -1036,9 +1036,12 @@ def ped_step(
 
 
 def robot_step(state: dict[str, torch.Tensor], action: torch.Tensor, prm: np.ndarray) -> dict[str, torch.Tensor]:
-    """Fused robot step on CPU float32 state: command, pose, clearance, terminations, the seven nominal reward
-    terms and the new local goal, computed as in ``NavEnv._step`` (the torch reference). ``prm`` from
-    :func:`robot_step_params`; ``action`` must be finite (the caller checks)."""
+    """Fused robot step on CPU float32 state: command, pose, clearance, terminations, the nominal reward terms
+    (``terms`` [len(NOMINAL_TERMS), B], rows in NOMINAL_TERMS order) and the new local goal, computed as in
+    ``NavEnv._step`` (the torch reference). ``prm`` from :func:`robot_step_params`; ``action`` must be finite
+    (the caller checks)."""
+    if len(prm) != len(ROBOT_PARAMS):  # numba does not bounds-check: a short parameter list would read garbage
+        raise ValueError(f"robot_step needs {len(ROBOT_PARAMS)} parameters (ROBOT_PARAMS), got {len(prm)}")
     b = action.shape[0]
     out = {
         "command": np.empty((b, 2), dtype=np.float32),

@@ -52,6 +52,16 @@ pedestrians:
   - 0.0
   - 2.0
   lateral_offset: 0.35
+  modes:                  # behaviour-mode shares (docs/worlds.md); training: every pedestrian reactive
+    reactive: 1.0
+    animated: 0.0
+    unaware: 0.0
+  animated:               # how an animated pedestrian perceives the robot (late, little, only ahead)
+    robot_strength: 1.0   # m/s^2 (agents: 2.0)
+    robot_range: 0.3      # m
+    fov: 120.0            # deg, full angle
+    view_range: 4.0       # m
+    reaction_delay: 0.5   # s of continuous sight before reacting
 world:
   kinds:
   - straight

@@ -62,6 +62,59 @@ class LidarConfig:
         check_interval("lidar.dropout", self.dropout, 0.0, 0.99)
 
 
+PEDESTRIAN_MODES = ("reactive", "animated", "unaware")  # index = the mode code in the world state's ped_mode
+
+
+@dataclass
+class ModeMix:
+    """Shares of the pedestrian behaviour modes (:data:`PEDESTRIAN_MODES`) for pedestrians whose mode the world
+    does not fix (a world file's ``mode`` field fixes it). Each pedestrian draws its mode independently:
+    procedural worlds at every reset, world files once per task from the task's seed (so the benchmark's tasks
+    stay fixed across evaluation seeds).
+    """
+
+    reactive: float = 1.0
+    animated: float = 0.0
+    unaware: float = 0.0
+
+    def shares(self) -> tuple[float, float, float]:
+        return (self.reactive, self.animated, self.unaware)
+
+    def validate(self) -> None:
+        for name, v in zip(PEDESTRIAN_MODES, self.shares(), strict=True):
+            check_range(f"pedestrians.modes.{name}", v, 0.0, 1.0)
+        total = sum(self.shares())
+        if abs(total - 1.0) > 1e-6:
+            raise ConfigError(f"pedestrians.modes: the shares must sum to 1, got {total:g} ({self.shares()})")
+
+
+@dataclass
+class AnimatedConfig:
+    """How an ``animated`` pedestrian perceives the robot (our model of the paper's Isaac Sim characters, which
+    walk scripted routes and were never tuned to yield to a robot; the paper gives no parameters).
+
+    The robot term of the social force (``A_r exp((r_i + r_R - d_iR) / B_r) w(phi) n``) acts only once the robot
+    has stood inside the pedestrian's forward field of view (``|phi| <= fov / 2``, within ``view_range``) for
+    ``reaction_delay`` seconds without a break, and then with ``robot_strength`` / ``robot_range`` instead of
+    the reactive pedestrians' ``A_r`` / ``B_r``: people walking a route notice a robot late and step aside
+    little. A robot behind or beside them is not avoided at all. The benchmark's values come from the
+    calibration of docs/benchmark.md; these defaults are the uncalibrated model.
+    """
+
+    robot_strength: float = 1.0  # m/s^2, below the pedestrians' agent_strength (2.0)
+    robot_range: float = 0.3  # m
+    fov: float = 120.0  # deg, full angle of the forward field of view
+    view_range: float = 4.0  # m, robot-centre distance within which it can be noticed
+    reaction_delay: float = 0.5  # s of continuous sight before the pedestrian reacts
+
+    def validate(self) -> None:
+        check_range("pedestrians.animated.robot_strength", self.robot_strength, 0.0, 100.0)
+        check_range("pedestrians.animated.robot_range", self.robot_range, 0.0, 10.0, lo_open=True)
+        check_range("pedestrians.animated.fov", self.fov, 0.0, 360.0)
+        check_range("pedestrians.animated.view_range", self.view_range, 0.0, 100.0)
+        check_range("pedestrians.animated.reaction_delay", self.reaction_delay, 0.0, 60.0)
+
+
 @dataclass
 class PedestrianConfig:
     """Social-force pedestrians (Helbing and Molnar 1995, exponential repulsion of Helbing et al. 2000).
@@ -95,6 +148,10 @@ class PedestrianConfig:
     waypoint_tolerance: float = 0.4  # m, a waypoint counts as reached within this distance
     wait_time: tuple[float, float] = (0.0, 2.0)  # s, pause at the ends of a route before turning back
     lateral_offset: float = 0.35  # fraction of the half-free-width a route is offset from the centreline
+    # Behaviour modes (docs/worlds.md): reactive = the social force above, robot included; animated = a scripted
+    # walker that notices the robot late and little (AnimatedConfig); unaware = ignores the robot.
+    modes: ModeMix = field(default_factory=ModeMix)
+    animated: AnimatedConfig = field(default_factory=AnimatedConfig)
 
     def validate(self, dt: float) -> None:
         lo, hi = self.count
@@ -119,6 +176,8 @@ class PedestrianConfig:
         check_range("pedestrians.waypoint_tolerance", self.waypoint_tolerance, 0.01, 5.0)
         check_interval("pedestrians.wait_time", self.wait_time, 0.0, 600.0)
         check_range("pedestrians.lateral_offset", self.lateral_offset, 0.0, 1.0)
+        self.modes.validate()
+        self.animated.validate()
         step = self.speed[1] * self.max_speed_factor * dt
         if self.max_count and step >= self.radius[0]:
             raise ConfigError(

@@ -184,7 +184,8 @@ class NavEnv(EnvBase):
         s["ped_vel"] = torch.zeros(k, p, 2, device=self.device)
         s["ped_wp"] = s["ped_start_wp"].clone()
         s["ped_dir"] = torch.ones(k, p, dtype=torch.long, device=self.device)
-        s["ped_timer"] = torch.zeros(k, p, device=self.device)
+        s["ped_timer"] = s["ped_start_delay"].clone()  # a pedestrian with a start delay stands until it runs out
+        s["ped_seen"] = torch.zeros(k, p, device=self.device)  # s the robot has been in view (animated mode)
         s["steps"] = torch.zeros(k, dtype=torch.long, device=self.device)
         lid = self.cfg.lidar
         u = torch.rand(k, 2, generator=self._rng).to(self.device)

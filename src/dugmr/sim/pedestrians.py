@@ -18,13 +18,18 @@ in narrow corridors (both parties turn the same way relative to each other, so t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
 from dugmr._numba import pack_params
 from dugmr.sim import kernels
-from dugmr.sim.config import PedestrianConfig
+from dugmr.sim.config import PEDESTRIAN_MODES, AnimatedConfig, PedestrianConfig
 from dugmr.sim.geometry import closest_point_on_segments
+
+
+REACTIVE, ANIMATED, UNAWARE = (PEDESTRIAN_MODES.index(m) for m in ("reactive", "animated", "unaware"))
 
 
 def _anisotropy(heading: torch.Tensor, towards: torch.Tensor, lam: float) -> torch.Tensor:
@@ -36,6 +41,25 @@ def _anisotropy(heading: torch.Tensor, towards: torch.Tensor, lam: float) -> tor
 def _evade(n: torch.Tensor, k: float) -> torch.Tensor:
     """``n + k R90 n``: repulsion turned sideways so that two bodies meeting head-on step apart laterally."""
     return torch.stack([n[..., 0] - k * n[..., 1], n[..., 1] + k * n[..., 0]], dim=-1)
+
+
+def _notice(
+    state: dict[str, torch.Tensor],
+    heading: torch.Tensor,  # [B, P, 2] unit
+    n_r: torch.Tensor,  # [B, P, 2] unit, from the robot to the pedestrian
+    d_r: torch.Tensor,  # [B, P] centre distance
+    an: AnimatedConfig,
+    dt: float,
+) -> torch.Tensor:
+    """Whether each pedestrian has had the robot in its forward field of view (within ``view_range``) for at
+    least ``reaction_delay`` s without a break; updates ``state["ped_seen"]`` (s of continuous sight)."""
+    cos_phi = -(heading * n_r).sum(-1)
+    in_view = (cos_phi >= math.cos(math.radians(an.fov) / 2)) & (d_r <= an.view_range)
+    seen = state.get("ped_seen")
+    seen = torch.zeros_like(d_r) if seen is None else seen
+    seen = torch.where(in_view, seen + dt, torch.zeros_like(seen))
+    state["ped_seen"] = seen
+    return in_view & (seen >= an.reaction_delay - 1e-6)  # the 1e-6: a delay of n steps is n steps, not n + 1
 
 
 def ped_params(cfg: PedestrianConfig) -> np.ndarray:
@@ -83,7 +107,13 @@ def step_pedestrians(
     new_wp = torch.where(reached, (wp + new_dir).clamp(min=0).minimum(last), wp)
     state["ped_dir"] = new_dir
     state["ped_wp"] = new_wp
-    state["ped_timer"] = torch.where(at_end, state["ped_wait"], (state["ped_timer"] - dt).clamp(min=0.0))
+    # Pauses: ped_wait at the route ends, ped_pause at an intermediate waypoint that has one (else the timer
+    # runs on, so that a world without pauses steps exactly as before they existed).
+    pause_here = state["ped_pause"].gather(2, wp[..., None])[..., 0] if "ped_pause" in state else None
+    timer = (state["ped_timer"] - dt).clamp(min=0.0)
+    if pause_here is not None:
+        timer = torch.where(reached & (pause_here > 0), pause_here, timer)
+    state["ped_timer"] = torch.where(at_end, state["ped_wait"], timer)
     target = route.gather(2, new_wp[..., None, None].expand(b, p, 1, 2))[:, :, 0]
     to_t = target - pos
     e = to_t / torch.linalg.vector_norm(to_t, dim=-1, keepdim=True).clamp_min(1e-6)
@@ -98,16 +128,29 @@ def step_pedestrians(
     d = torch.linalg.vector_norm(diff, dim=-1).clamp_min(1e-6)
     n = diff / d[..., None]
     pair = mask[:, :, None] & mask[:, None, :] & ~torch.eye(p, dtype=torch.bool)[None]
+    if "ped_party" in state:  # members of a walking group keep formation on their offset routes: no repulsion
+        party = state["ped_party"]
+        pair = pair & ~((party[:, :, None] == party[:, None, :]) & (party[:, :, None] >= 0))
     mag = cfg.agent_strength * torch.exp((radius[:, :, None] + radius[:, None, :] - d) / cfg.agent_range)
     mag = mag * _anisotropy(heading[:, :, None, :], -n, cfg.anisotropy) * pair
     acc = acc + (mag[..., None] * _evade(n, cfg.evasion)).sum(dim=2)
 
-    # The robot.
-    if cfg.robot_strength > 0:
+    # The robot, as each pedestrian's behaviour mode perceives it (PEDESTRIAN_MODES: reactive, animated, unaware).
+    mode = state.get("ped_mode")
+    an = cfg.animated
+    any_animated = mode is not None and an.robot_strength > 0 and bool((mode == ANIMATED).any())
+    if cfg.robot_strength > 0 or any_animated:
         diff_r = pos - robot_xy[:, None, :]
         d_r = torch.linalg.vector_norm(diff_r, dim=-1).clamp_min(1e-6)
         n_r = diff_r / d_r[..., None]
-        mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.robot_range)
+        if mode is None:  # a state without modes: every pedestrian reactive
+            mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.robot_range)
+        else:
+            noticed = _notice(state, heading, n_r, d_r, an, dt)
+            strength = torch.where(mode == REACTIVE, cfg.robot_strength, 0.0)
+            strength = torch.where((mode == ANIMATED) & noticed, an.robot_strength, strength)
+            rng = torch.where(mode == ANIMATED, an.robot_range, cfg.robot_range)
+            mag_r = strength * torch.exp((radius + robot_radius - d_r) / rng)
         acc = acc + (mag_r * _anisotropy(heading, -n_r, cfg.anisotropy))[..., None] * _evade(n_r, cfg.evasion)
 
     # Walls and static circles.

@@ -14,6 +14,10 @@ C static circles, P pedestrian slots, W waypoints per route, all padded; masks s
     ped_speed      [k, P]       preferred speed, m/s
     ped_radius     [k, P]       m
     ped_wait       [k, P]       pause at each route end, s
+    ped_pause      [k, P, W]    pause on reaching each intermediate waypoint, s (the ends pause ped_wait)
+    ped_start_delay [k, P]      s standing at the start before walking
+    ped_mode       [k, P]       int, behaviour mode: index into dugmr.sim.config.PEDESTRIAN_MODES
+    ped_party      [k, P]       int, walking group (-1 = alone): members do not repel each other
     ped_mask       [k, P]       bool
     start          [k, 3]       robot x, y, yaw
     goal           [k, 2]       final goal x, y
@@ -36,7 +40,7 @@ import torch
 import yaml
 from tensordict import TensorDict
 
-from dugmr.sim.config import EnvConfig, ProceduralWorldConfig
+from dugmr.sim.config import PEDESTRIAN_MODES, EnvConfig, ModeMix, ProceduralWorldConfig
 from dugmr.sim.geometry import distance_to_circles, distance_to_segments
 
 # Cardinal directions of arm slots: +x, +y, -x, -y.
@@ -50,6 +54,12 @@ class WorldFileError(ValueError):
 
 def _uniform(gen: torch.Generator, shape: tuple[int, ...], lo: float, hi: float) -> torch.Tensor:
     return lo + (hi - lo) * torch.rand(shape, generator=gen)
+
+
+def draw_modes(mix: ModeMix, u: torch.Tensor) -> torch.Tensor:
+    """Mode codes (long, shape of ``u``) for uniform draws ``u`` in [0, 1): the inverse CDF of the shares."""
+    edges = torch.tensor(mix.shares(), dtype=torch.float64).cumsum(0)[:-1]
+    return torch.bucketize(u.to(torch.float64), edges, right=True).clamp(max=len(PEDESTRIAN_MODES) - 1)
 
 
 def box_segments(center: torch.Tensor, half: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
@@ -364,6 +374,11 @@ class ProceduralCorridors:
         pick = score.argmax(dim=-1)
         ped_start = pos.gather(2, pick[..., None, None].expand(k, p, 1, 2))[:, :, 0]
         start_wp = leg.gather(2, pick[..., None])[..., 0] + 1
+        shares = pc.modes.shares()
+        if max(shares) == 1.0:  # one mode: no draw, so the default (all reactive) leaves the stream unchanged
+            mode = torch.full((k, p), shares.index(1.0), dtype=torch.long)
+        else:
+            mode = draw_modes(pc.modes, torch.rand(k, p, generator=gen))
         return {
             "ped_route": route,
             "ped_route_len": torch.full((k, p), WAYPOINTS, dtype=torch.long),
@@ -372,6 +387,10 @@ class ProceduralCorridors:
             "ped_speed": speed,
             "ped_radius": radius,
             "ped_wait": wait,
+            "ped_pause": torch.zeros(k, p, WAYPOINTS),
+            "ped_start_delay": torch.zeros(k, p),
+            "ped_mode": mode,
+            "ped_party": torch.full((k, p), -1, dtype=torch.long),
             "ped_mask": mask,
         }
 
@@ -415,6 +434,11 @@ class WorldSpec:
     ped_groups: list[tuple[str, ...]] = dataclasses.field(default_factory=list)
     # the optional ``densities`` block: name -> {pedestrians: stated count, description: ...}
     densities: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    # per pedestrian (empty lists = the defaults: mode from the config's mix, no pauses, no delay, alone)
+    ped_mode: list[int] = dataclasses.field(default_factory=list)  # -1 = drawn from pedestrians.modes
+    ped_pauses: list[torch.Tensor] = dataclasses.field(default_factory=list)  # [W_i] s at each waypoint
+    ped_start_delay: list[float] = dataclasses.field(default_factory=list)  # s
+    ped_party: list[str] = dataclasses.field(default_factory=list)  # walking-group label, "" = alone
 
     @classmethod
     def load(cls, path: str | Path) -> WorldSpec:
@@ -458,10 +482,15 @@ class WorldSpec:
                 raise WorldFileError(f"circles[{i}]: radius must be > 0, got {c[2]}")
         circ_t = torch.tensor(circ, dtype=torch.float32).reshape(-1, 3)
         routes, speed, radius, wait, group, groups = [], [], [], [], [], []
+        modes, pauses, delays, parties = [], [], [], []
+        ped_fields = {"route", "speed", "radius", "wait", "group", "mode", "pauses", "start_delay", "walking_group"}
         for i, p in enumerate(data.get("pedestrians") or []):
             f = f"pedestrians[{i}]"
             if not isinstance(p, dict):
                 raise WorldFileError(f"{f}: expected a mapping with route, speed, radius")
+            unknown_p = sorted(set(p) - ped_fields)
+            if unknown_p:
+                raise WorldFileError(f"{f}: unknown field(s) {unknown_p}; allowed: {sorted(ped_fields)}")
             pts = _need(p, "route", f)
             if not isinstance(pts, list) or len(pts) < 2:
                 raise WorldFileError(f"{f}.route: needs at least 2 waypoints [x, y]")
@@ -478,6 +507,26 @@ class WorldSpec:
             speed.append(sp)
             radius.append(rd)
             wait.append(wt)
+            md = p.get("mode")
+            if md is not None and md not in PEDESTRIAN_MODES:
+                raise WorldFileError(f"{f}.mode={md!r}: allowed: {list(PEDESTRIAN_MODES)} (or leave it out: the mix)")
+            modes.append(-1 if md is None else PEDESTRIAN_MODES.index(md))
+            n_wp = len(pts)
+            pz = p.get("pauses")
+            if pz is None:
+                pause = [0.0] * n_wp
+            else:
+                pause = _floats(pz, n_wp, f"{f}.pauses")  # one per waypoint
+                if not all(0 <= x <= 600 for x in pause):
+                    raise WorldFileError(f"{f}.pauses={pause}: each must be in the allowed range [0, 600] s")
+                if pause[0] or pause[-1]:
+                    raise WorldFileError(f"{f}.pauses: the route ends pause 'wait' s; their entries must be 0")
+            pauses.append(torch.tensor(pause, dtype=torch.float32))
+            sd = float(p.get("start_delay", 0.0))
+            if not (math.isfinite(sd) and 0 <= sd <= 600):
+                raise WorldFileError(f"{f}.start_delay={sd} is outside the allowed range [0, 600] s")
+            delays.append(sd)
+            parties.append(str(p.get("walking_group", "") or ""))
             g = p.get("group", "")
             if isinstance(g, (list, tuple)):
                 if not g or not all(isinstance(x, str) and x for x in g):
@@ -487,6 +536,10 @@ class WorldSpec:
                 names = (str(g),) if str(g) else ()
             group.append(",".join(names))
             groups.append(names)
+        for label in sorted(set(parties) - {""}):
+            members = [i for i, x in enumerate(parties) if x == label]
+            if len(members) < 2:
+                raise WorldFileError(f"pedestrians[{members[0]}].walking_group={label!r} has no other member")
         tasks, seeds, tgroup = [], [], []
         for i, t in enumerate(_need(data, "tasks", where) or []):
             f = f"tasks[{i}]"
@@ -519,6 +572,10 @@ class WorldSpec:
             bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
             ped_groups=groups,
             densities=densities,
+            ped_mode=modes,
+            ped_pauses=pauses,
+            ped_start_delay=delays,
+            ped_party=parties,
         )
 
 
@@ -588,6 +645,15 @@ class FileWorld:
             [[not g or tg in g for g in self._ped_groups()] for tg in sp.task_group], dtype=torch.bool
         ).reshape(len(sp.task_group), p)
         self._groups = groups
+        self._pause = torch.zeros(p, self._w)
+        for i, pz in enumerate(sp.ped_pauses):
+            self._pause[i, : len(pz)] = pz
+        self._delay = torch.tensor(sp.ped_start_delay or [0.0] * p, dtype=torch.float32).reshape(p)
+        labels = sorted(set(sp.ped_party) - {""})
+        self._party = torch.tensor(
+            [labels.index(x) if x else -1 for x in (sp.ped_party or [""] * p)], dtype=torch.long
+        ).reshape(p)
+        self._modes = self._mode_table()
         self._check_tasks()
         res, (rows, cols) = self.cfg.planner.resolution, self.cfg.planner.size
         width, height = sp.bounds[2] - sp.bounds[0], sp.bounds[3] - sp.bounds[1]
@@ -596,6 +662,17 @@ class FileWorld:
                 f"world '{sp.name}' spans {width:.1f} x {height:.1f} m but the planner grid covers "
                 f"{cols * res:.1f} x {rows * res:.1f} m: raise planner.size or planner.resolution"
             )
+
+    def _mode_table(self) -> torch.Tensor:
+        """[T, P] mode codes: a pedestrian's ``mode`` if the file fixes it, else a draw from the config's mix
+        with the task's seed (fixed per task, so every evaluation seed meets the same pedestrians)."""
+        sp, mix = self.spec, self.cfg.pedestrians.modes
+        p, t = len(sp.routes), self.num_tasks
+        fixed = torch.tensor(sp.ped_mode or [-1] * p, dtype=torch.long).reshape(1, p).expand(t, p)
+        u = torch.empty(t, p, dtype=torch.float64)
+        for i, seed in enumerate(sp.task_seed.tolist()):  # a world file's tasks: once, at load
+            u[i] = torch.rand(p, generator=torch.Generator().manual_seed(7919 * int(seed) + 104729), dtype=torch.float64)
+        return torch.where(fixed >= 0, fixed, draw_modes(mix, u))
 
     def _ped_groups(self) -> list[tuple[str, ...]]:
         sp = self.spec
@@ -680,6 +757,10 @@ class FileWorld:
                 "ped_speed": sp.ped_speed.expand(k, -1).clone(),
                 "ped_radius": sp.ped_radius.expand(k, -1).clone(),
                 "ped_wait": sp.ped_wait.expand(k, -1).clone(),
+                "ped_pause": self._pause.expand(k, -1, -1).clone(),
+                "ped_start_delay": self._delay.expand(k, -1).clone(),
+                "ped_mode": self._modes[task_id].clone(),
+                "ped_party": self._party.expand(k, -1).clone(),
                 "ped_mask": self._presence[task_id].clone(),
                 "task_id": task_id.clone(),
             },

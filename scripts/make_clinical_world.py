@@ -18,8 +18,9 @@ proposes. An attempt is a candidate if (rules in this order)
 3. the start is *calm*: a robot standing still at the start keeps a surface clearance (centre distance
    minus pedestrian radius minus ``EnvConfig().robot.radius``) of >= ``CALM_CLEARANCE`` (0.3 m) from every
    pedestrian of the high density (all of them) at t = 0, 0.1, ..., 3.0 s (the simulator's steps), the
-   pedestrians at their **scripted** positions (:func:`scripted_position`: start at ``route[0]``, walk the
-   route forth and back at ``speed``, pause ``wait`` s at each end; the social-force model's reactions,
+   pedestrians at their **scripted** positions (:func:`scripted_position`: stand at ``route[0]`` for the start
+   delay, walk the route forth and back at ``speed``, pause ``wait`` s at each end and ``pauses[j]`` at
+   waypoint j; the social-force model's reactions,
    acceleration and waypoint tolerance are ignored). Walls are covered by rule 2 (0.45 - 0.089 > 0.3 m).
 
 Rules 1-3 are computed in plain Python floats (IEEE binary64 with + - * / and sqrt only, all correctly
@@ -48,6 +49,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -157,54 +159,109 @@ CIRCLES: list[tuple[list[float], str]] = [
 ]
 
 LOW, MED, HIGH = ["low", "medium", "high"], ["medium", "high"], ["high"]
-# route (walked forth and back from its first waypoint), speed m/s, radius m, wait s at each end, groups, note
-PEDESTRIANS: list[tuple[list[list[float]], float, float, float, list[str], str]] = [
+
+
+@dataclass
+class Walker:
+    """One scripted pedestrian of the floor (the world-file fields of docs/worlds.md)."""
+
+    route: list[list[float]]  # walked forth and back from its first waypoint
+    speed: float  # m/s
+    radius: float  # m
+    wait: float  # s paused at each route end
+    groups: list[str]  # the densities it is present in
+    note: str
+    pauses: list[float] | None = None  # s paused on reaching each waypoint (ends: 0, they pause `wait`)
+    start_delay: float = 0.0  # s standing at route[0] before walking
+    walking_group: str = ""  # members walk side by side on offset routes (see offset_route)
+
+
+def offset_route(route: list[list[float]], d: float) -> list[list[float]]:
+    """``route`` shifted ``d`` m to the left of its walking direction (mitred corners): a group member's
+    route beside its leader's (Moussaid et al. 2010 observe groups walking abreast at low density)."""
+    out = []
+    for j, q in enumerate(route):
+        dirs = []
+        for a, b in ((route[max(j - 1, 0)], q), (q, route[min(j + 1, len(route) - 1)])):
+            n = math.hypot(b[0] - a[0], b[1] - a[1])
+            if n > 0:
+                dirs.append(((b[0] - a[0]) / n, (b[1] - a[1]) / n))
+        nx = sum(-v[1] for v in dirs) / len(dirs)
+        ny = sum(v[0] for v in dirs) / len(dirs)
+        scale = d / (nx * nx + ny * ny)  # the mitre: the offset is d from both legs
+        out.append([round(q[0] + scale * nx, 3), round(q[1] + scale * ny, 3)])
+    return out
+
+
+def _party(
+    route: list[list[float]], offsets: list[float], speed: float, radii: list[float], wait: float,
+    groups: list[str], label: str, note: str, start_delay: float = 0.0,
+) -> list[Walker]:
+    """A walking group: member i on ``route`` shifted ``offsets[i]`` m to its left (centre to centre; 0 = on
+    the route), all at one speed, pausing and starting together."""
+    return [
+        Walker(
+            offset_route(route, o) if o else route, speed, r, wait, groups, f"{note} ({i + 1}/{len(radii)})",
+            start_delay=start_delay, walking_group=label,
+        )
+        for i, (o, r) in enumerate(zip(offsets, radii, strict=True))
+    ]
+
+
+PEDESTRIANS: list[Walker] = [
     # low: 5 (also present in medium and high)
-    ([[0.8, 8.3], [17.4, 8.3]], 0.9, 0.25, 2.0, LOW, "walks the main corridor H1"),
-    ([[9.0, 0.6], [9.0, 15.4]], 0.8, 0.25, 3.0, LOW, "walks V1, crossing the central junction"),
-    (
-        [[0.8, 12.0], [3.6, 12.0], [4.2, 9.6], [4.2, 8.3]],
-        0.6,
-        0.22,
-        15.0,
-        LOW,
-        "waits in the waiting area, then crosses into H1",
+    Walker([[0.8, 8.3], [17.4, 8.3]], 0.9, 0.25, 2.0, LOW, "walks the main corridor H1"),
+    Walker([[9.0, 0.6], [9.0, 15.4]], 0.8, 0.25, 3.0, LOW, "walks V1, crossing the central junction", start_delay=4.0),
+    Walker(
+        [[0.8, 12.0], [3.6, 12.0], [4.2, 9.6], [4.2, 8.3]], 0.6, 0.22, 15.0, LOW,
+        "waits in the waiting area, then crosses into H1, stopping at the corridor's edge",
+        pauses=[0.0, 0.0, 3.0, 0.0],
     ),
-    ([[11.8, 8.0], [11.6, 12.5]], 0.7, 0.24, 8.0, LOW, "from H1 to the reception desk, waits there"),
-    (
-        [[16.0, 11.8], [14.6, 11.0], [13.4, 11.0], [13.4, 8.2], [12.0, 8.2]],
-        0.8,
-        0.23,
-        4.0,
-        LOW,
-        "office 1 -> reception -> H1",
+    Walker([[11.8, 8.0], [11.6, 12.5]], 0.7, 0.24, 8.0, LOW, "from H1 to the reception desk, waits there"),
+    Walker(
+        [[16.0, 11.8], [14.6, 11.0], [13.4, 11.0], [13.4, 8.2], [12.0, 8.2]], 0.8, 0.23, 4.0, LOW,
+        "office 1 -> reception -> H1, stopping at the desk", pauses=[0.0, 0.0, 3.0, 0.0, 0.0],
     ),
-    # medium: +5
-    ([[17.2, 7.9], [6.0, 7.9]], 1.1, 0.24, 1.0, MED, "fast walker in H1"),
-    ([[9.2, 15.0], [9.2, 12.5], [7.3, 12.4], [5.0, 12.0]], 0.7, 0.25, 10.0, MED, "V1 -> waiting area, waits"),
-    ([[2.0, 5.5], [2.0, 8.5], [6.0, 8.5], [6.0, 5.5]], 0.8, 0.22, 4.0, MED, "nurse: room A -> H1 -> room B"),
-    ([[11.0, 3.5], [17.1, 3.5], [17.1, 7.9], [12.0, 7.9]], 0.8, 0.24, 2.0, MED, "porter: H2 -> V2 -> H1"),
-    ([[11.4, 12.8], [10.8, 12.8]], 0.3, 0.25, 20.0, MED, "queues at the reception (mostly standing)"),
-    # high: +6
-    ([[1.0, 8.5], [17.4, 8.5]], 1.2, 0.24, 0.5, HIGH, "hurried walker in H1"),
-    ([[9.4, 15.4], [9.4, 0.6]], 1.0, 0.23, 1.0, HIGH, "walks V1 the other way"),
-    ([[0.8, 12.0], [6.8, 12.0], [7.4, 12.5], [8.9, 12.5], [8.9, 10.0]], 0.7, 0.22, 6.0, HIGH, "waiting area -> V1"),
-    (
-        [[16.0, 13.6], [14.6, 14.0], [13.4, 14.0], [12.5, 14.4], [10.6, 13.2], [9.0, 13.2]],
-        0.8,
-        0.23,
-        5.0,
-        HIGH,
-        "office 2 -> reception -> V1",
+    # medium: +6
+    *_party(
+        [[17.2, 7.9], [6.0, 7.9]], [0.0, -0.55], 1.0, [0.24, 0.23], 1.0, MED, "visitors",
+        "two visitors walking H1 briskly, side by side", start_delay=2.0,
     ),
-    ([[6.5, 1.8], [6.5, 6.2]], 0.4, 0.25, 5.0, HIGH, "patient walking in room B"),
-    ([[12.5, 1.5], [12.5, 3.3], [12.0, 3.3], [12.0, 5.6]], 0.7, 0.23, 3.0, HIGH, "storage -> across H2 -> supply room"),
+    Walker(
+        [[9.2, 15.0], [9.2, 12.5], [7.3, 12.4], [5.0, 12.0]], 0.7, 0.25, 10.0, MED, "V1 -> waiting area, waits",
+        pauses=[0.0, 2.0, 0.0, 0.0],
+    ),
+    Walker(
+        [[2.0, 5.5], [2.0, 8.5], [6.0, 8.5], [6.0, 5.5]], 0.8, 0.22, 4.0, MED,
+        "nurse: room A -> H1 -> room B, pausing at each door", pauses=[0.0, 2.0, 2.0, 0.0],
+    ),
+    Walker([[11.0, 3.5], [17.1, 3.5], [17.1, 7.9], [12.0, 7.9]], 0.8, 0.24, 2.0, MED, "porter: H2 -> V2 -> H1"),
+    Walker([[11.4, 12.8], [10.8, 12.8]], 0.3, 0.25, 20.0, MED, "queues at the reception (mostly standing)"),
+    # high: +7
+    Walker([[1.0, 8.5], [17.4, 8.5]], 1.2, 0.24, 0.5, HIGH, "hurried walker in H1", start_delay=6.0),
+    *_party(
+        [[14.0, 8.0], [6.5, 8.0]], [0.0, 0.45, -0.45], 0.9, [0.23, 0.22, 0.24], 1.0, HIGH, "family",
+        "a family of three walking abreast in H1 (three abreast leave no room to pass in its 2 m)",
+    ),
+    Walker(
+        [[0.8, 12.0], [6.8, 12.0], [7.4, 12.5], [8.9, 12.5], [8.9, 10.0]], 0.7, 0.22, 6.0, HIGH, "waiting area -> V1"
+    ),
+    Walker(
+        [[16.0, 13.6], [14.6, 14.0], [13.4, 14.0], [12.5, 14.4], [10.6, 13.2], [9.0, 13.2]], 0.8, 0.23, 5.0, HIGH,
+        "office 2 -> reception -> V1, stopping at the desk", pauses=[0.0, 0.0, 0.0, 4.0, 0.0, 0.0],
+    ),
+    Walker([[6.5, 1.8], [6.5, 6.2]], 0.4, 0.25, 5.0, HIGH, "patient walking in room B"),
+    Walker(
+        [[12.5, 1.5], [12.5, 3.3], [12.0, 3.3], [12.0, 5.6]], 0.7, 0.23, 3.0, HIGH,
+        "storage -> across H2 -> supply room", start_delay=3.0,
+    ),
 ]
 
 DENSITIES = {
     "low": "5 pedestrians: corridor walkers, a waiting visitor, reception and office traffic",
-    "medium": "10 pedestrians: + a fast corridor walker, a nurse between rooms, a porter loop, a reception queue",
-    "high": "16 pedestrians: + a hurried walker, counter-flow in V1, cross traffic from offices, storage and rooms",
+    "medium": "11 pedestrians: + two visitors walking together, a nurse between rooms, a porter loop, a reception queue",
+    "high": "19 pedestrians: + a hurried walker, a family of three abreast in H1, cross traffic from offices, "
+    "storage and rooms",
 }
 
 # Places tasks start and end at (centre, half-extent of the jitter box), by area.
@@ -250,14 +307,13 @@ def world_dict(tasks: list[dict]) -> dict:
         "name": "clinical",
         "description": "held-out clinical-logistics floor, 18 m x 16 m (scripts/make_clinical_world.py)",
         "densities": {
-            k: {"pedestrians": sum(k in p[4] for p in PEDESTRIANS), "description": v} for k, v in DENSITIES.items()
+            k: {"pedestrians": sum(k in p.groups for p in PEDESTRIANS), "description": v}
+            for k, v in DENSITIES.items()
         },
         "segments": [w for w, _ in WALLS],
         "boxes": [{"center": c, "size": s, "yaw": y} for c, s, y, _ in BOXES],
         "circles": [c for c, _ in CIRCLES],
-        "pedestrians": [
-            {"route": r, "speed": sp, "radius": rd, "wait": wt, "group": g} for r, sp, rd, wt, g, _ in PEDESTRIANS
-        ],
+        "pedestrians": [walker_fields(p) for p in PEDESTRIANS],
         "tasks": tasks,
     }
 
@@ -295,22 +351,46 @@ def geometry_clearance(p: tuple[float, float]) -> float:
     return d
 
 
-def scripted_position(route: list[list[float]], speed: float, wait: float, t: float) -> tuple[float, float]:
-    """Where a scripted pedestrian is at time ``t`` >= 0: it starts at ``route[0]`` at t = 0, walks the route
-    to its end at ``speed``, waits ``wait`` s, walks back, waits ``wait`` s at ``route[0]``, and so on (no pause
-    at intermediate waypoints, instant speed changes)."""
+def walker_fields(p: Walker) -> dict:
+    """The world-file mapping of one pedestrian (optional fields only when set)."""
+    out: dict = {"route": p.route, "speed": p.speed, "radius": p.radius, "wait": p.wait, "group": p.groups}
+    if p.pauses is not None:
+        out["pauses"] = p.pauses
+    if p.start_delay:
+        out["start_delay"] = p.start_delay
+    if p.walking_group:
+        out["walking_group"] = p.walking_group
+    return out
+
+
+def scripted_position(p: Walker, t: float) -> tuple[float, float]:
+    """Where a scripted pedestrian is at time ``t`` >= 0: it stands at ``route[0]`` for ``start_delay`` s, walks
+    the route to its end at ``speed`` (pausing ``pauses[j]`` s at waypoint j), waits ``wait`` s, walks back the
+    same way, waits ``wait`` s at ``route[0]``, and so on (instant speed changes)."""
+    route, speed = p.route, p.speed
+    pauses = p.pauses or [0.0] * len(route)
+    # One cycle as (duration s, position at its start as distance along the route, speed along it: +1/-1/0).
     legs = [math.sqrt((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) for a, b in zip(route[:-1], route[1:], strict=True)]
-    length = sum(legs)
-    walk = length / speed
-    tau = t % (2 * (walk + wait))
-    if tau <= walk:
-        s = speed * tau
-    elif tau <= walk + wait:
-        s = length
-    elif tau <= 2 * walk + wait:
-        s = length - speed * (tau - walk - wait)
-    else:
-        s = 0.0
+    pieces: list[tuple[float, float, int]] = []
+    at = 0.0
+    for j, leg in enumerate(legs):  # forth
+        pieces.append((leg / speed, at, 1))
+        at += leg
+        pieces.append((p.wait if j == len(legs) - 1 else pauses[j + 1], at, 0))
+    for j in range(len(legs) - 1, -1, -1):  # back
+        pieces.append((legs[j] / speed, at, -1))
+        at -= legs[j]
+        pieces.append((p.wait if j == 0 else pauses[j], at, 0))
+    cycle = sum(d for d, _, _ in pieces)
+    tau = t - p.start_delay
+    s = 0.0
+    if tau > 0:
+        tau = tau % cycle
+        for dur, s0, sign in pieces:
+            if tau <= dur:
+                s = s0 + sign * speed * tau
+                break
+            tau -= dur
     for a, b, leg in zip(route[:-1], route[1:], legs, strict=True):
         if s <= leg:
             u = s / leg
@@ -323,17 +403,17 @@ def calm_clearance(start: tuple[float, float], robot_radius: float, dt: float) -
     """Rule 3: smallest surface clearance of a robot standing at ``start`` from the scripted pedestrians of
     ``CALM_DENSITY`` over the first ``CALM_STEPS`` steps (t = k dt, k = 0..CALM_STEPS)."""
     worst = math.inf
-    for route, speed, radius, wait, groups, _ in PEDESTRIANS:
-        if CALM_DENSITY not in groups:
+    for p in PEDESTRIANS:
+        if CALM_DENSITY not in p.groups:
             continue
         for k in range(CALM_STEPS + 1):
-            x, y = scripted_position(route, speed, wait, k * dt)
-            d = math.sqrt((x - start[0]) ** 2 + (y - start[1]) ** 2) - radius - robot_radius
+            x, y = scripted_position(p, k * dt)
+            d = math.sqrt((x - start[0]) ** 2 + (y - start[1]) ** 2) - p.radius - robot_radius
             worst = min(worst, d)
     return worst
 
 
-ROUTE_ENDS = [r[0] for r, *_ in PEDESTRIANS] + [r[-1] for r, *_ in PEDESTRIANS]
+ROUTE_ENDS = [p.route[0] for p in PEDESTRIANS] + [p.route[-1] for p in PEDESTRIANS]
 
 
 def end_distance(p: tuple[float, float]) -> float:
@@ -529,7 +609,7 @@ def render_yaml(tasks: list[dict], seed: int) -> str:
         "densities:                     # a pedestrian's group lists the densities it is present in",
     ]
     for k, v in DENSITIES.items():
-        n = sum(k in p[4] for p in PEDESTRIANS)
+        n = sum(k in p.groups for p in PEDESTRIANS)
         lines.append(f'  {k}: {{pedestrians: {n}, description: "{v}"}}')
     lines.append("segments:                      # [x1, y1, x2, y2], walls (zero thickness)")
     lines += [f"  - {lst(w):<28} # {note}" for w, note in WALLS]
@@ -537,11 +617,22 @@ def render_yaml(tasks: list[dict], seed: int) -> str:
     lines += [f"  - {{center: {lst(c)}, size: {lst(s)}, yaw: {f(y)}}}  # {note}" for c, s, y, note in BOXES]
     lines.append("circles:                       # [x, y, radius]")
     lines += [f"  - {lst(c):<20} # {note}" for c, note in CIRCLES]
-    lines.append("pedestrians:                    # route walked forth and back; wait: s paused at each end")
-    for r, sp, rd, wt, g, note in PEDESTRIANS:
-        lines.append(f"  # {note}")
+    lines.append(
+        "pedestrians:                    # route walked forth and back; wait: s paused at each end; pauses: s at each"
+    )
+    lines.append("                                # waypoint; walking_group: members walk abreast on offset routes")
+    for p in PEDESTRIANS:
+        extra = ""
+        if p.pauses is not None:
+            extra += f", pauses: {lst(p.pauses)}"
+        if p.start_delay:
+            extra += f", start_delay: {f(p.start_delay)}"
+        if p.walking_group:
+            extra += f", walking_group: {p.walking_group}"
+        lines.append(f"  # {p.note}")
         lines.append(
-            f"  - {{route: {lst(r)}, speed: {f(sp)}, radius: {f(rd)}, wait: {f(wt)}, group: [{', '.join(g)}]}}"
+            f"  - {{route: {lst(p.route)}, speed: {f(p.speed)}, radius: {f(p.radius)}, wait: {f(p.wait)}, "
+            f"group: [{', '.join(p.groups)}]{extra}}}"
         )
     lines.append("tasks:                          # start [x, y, yaw], goal [x, y]; same 30 pairs per density")
     for d, dens in enumerate(DENSITIES):

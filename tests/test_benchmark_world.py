@@ -5,6 +5,7 @@ from __future__ import annotations
 import collections
 import difflib
 import importlib.util
+import sys
 import textwrap
 from pathlib import Path
 
@@ -201,6 +202,7 @@ def generator():
     path = ROOT / "scripts" / "make_clinical_world.py"
     mod_spec = importlib.util.spec_from_file_location("make_clinical_world", path)
     mod = importlib.util.module_from_spec(mod_spec)
+    sys.modules["make_clinical_world"] = mod  # dataclasses resolve their module's names through sys.modules
     mod_spec.loader.exec_module(mod)
     return mod
 
@@ -214,26 +216,46 @@ def test_generator_reproduces_the_committed_file(generator):
 
 
 def test_scripted_pedestrian_position_by_hand(generator):
-    pos = generator.scripted_position
+    def pos(route, speed, wait, t, **kw):
+        return generator.scripted_position(generator.Walker(route, speed, 0.25, wait, ["high"], "", **kw), t)
+
     # 4 m route at 1 m/s, 2 s wait: walks 0-4 s, waits 4-6 s at the end, walks back 6-10 s, waits 10-12 s
     route = [[0.0, 0.0], [4.0, 0.0]]
     for t, x in [(0, 0), (1, 1), (4, 4), (5, 4), (7, 3), (10, 0), (11, 0), (13, 1)]:
         assert pos(route, 1.0, 2.0, t) == pytest.approx((x, 0.0), abs=1e-12), t
+    # the same with a 3 s start delay: everything 3 s later, standing at route[0] before
+    for t, x in [(0, 0), (2.9, 0), (4, 1), (7, 4), (10, 3), (16, 1)]:
+        assert pos(route, 1.0, 2.0, t, start_delay=3.0) == pytest.approx((x, 0.0), abs=1e-12), t
     # bent route, 3 m + 4 m at 2 m/s, 1 s wait: no pause at the corner
     route = [[0.0, 0.0], [3.0, 0.0], [3.0, 4.0]]
     for t, xy in [(1, (2, 0)), (2, (3, 1)), (4, (3, 4)), (5, (3, 3)), (6, (3, 1)), (7.5, (1, 0)), (8.5, (0, 0))]:
         assert pos(route, 2.0, 1.0, t) == pytest.approx(xy, abs=1e-12), t
+    # ... and with a 2 s pause at the corner: there 1.5-3.5 s going and 8.5-10.5 s coming back
+    kw = {"pauses": [0.0, 2.0, 0.0]}
+    for t, xy in [(1, (2, 0)), (3, (3, 0)), (4, (3, 1)), (6, (3, 4)), (7.5, (3, 2)), (9, (3, 0)), (11, (2, 0))]:
+        assert pos(route, 2.0, 1.0, t, **kw) == pytest.approx(xy, abs=1e-12), t
+
+
+def test_walking_group_routes_are_offset_beside_the_leader(generator):
+    """offset_route: every point ``d`` from both legs at a corner (the mitre), to the left of the walk."""
+    out = generator.offset_route([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]], 0.5)
+    assert np.allclose(out, [[0.0, 0.5], [3.5, 0.5], [3.5, 3.0]], atol=1e-9)
+    members = [p for p in generator.PEDESTRIANS if p.walking_group]
+    assert {len([q for q in members if q.walking_group == p.walking_group]) for p in members} <= {2, 3}
+    for p in members:  # abreast: one speed, one start delay and one wait per group
+        mates = [q for q in members if q.walking_group == p.walking_group]
+        assert {(q.speed, q.start_delay, q.wait) for q in mates} == {(p.speed, p.start_delay, p.wait)}
 
 
 def test_committed_starts_are_calm_against_the_scripted_pedestrians(spec, generator):
     """Rule 3, recomputed in numpy: >= 0.3 m surface clearance from every pedestrian for 3 s."""
     robot = EnvConfig().robot.radius
     starts = spec.tasks[:, :2].double().numpy()
-    for route, speed, radius, wait, groups, _ in generator.PEDESTRIANS:
-        assert "high" in groups
+    for walker in generator.PEDESTRIANS:
+        assert "high" in walker.groups
         for k in range(31):
-            p = np.array(generator.scripted_position(route, speed, wait, 0.1 * k))
-            assert (np.linalg.norm(starts - p, axis=-1) - radius - robot >= 0.3).all()
+            p = np.array(generator.scripted_position(walker, 0.1 * k))
+            assert (np.linalg.norm(starts - p, axis=-1) - walker.radius - robot >= 0.3).all()
 
 
 def test_a_stricter_rule_does_not_change_what_later_attempts_draw(generator, monkeypatch):

@@ -6,8 +6,8 @@ description: held-out clinical-logistics floor, 18 m x 16 m (corridors H1, V1, H
   waiting area, reception, two offices, supply and storage rooms; 3 crowd densities x 30 tasks)
 densities:                     # a pedestrian's group lists the densities it is present in
   low: {pedestrians: 5, description: "5 pedestrians: corridor walkers, a waiting visitor, reception and office traffic"}
-  medium: {pedestrians: 10, description: "10 pedestrians: + a fast corridor walker, a nurse between rooms, a porter loop, a reception queue"}
-  high: {pedestrians: 16, description: "16 pedestrians: + a hurried walker, counter-flow in V1, cross traffic from offices, storage and rooms"}
+  medium: {pedestrians: 11, description: "11 pedestrians: + two visitors walking together, a nurse between rooms, a porter loop, a reception queue"}
+  high: {pedestrians: 19, description: "19 pedestrians: + a hurried walker, a family of three abreast in H1, cross traffic from offices, storage and rooms"}
 segments:                      # [x1, y1, x2, y2], walls (zero thickness)
   - [0.0, 0.0, 18.0, 0.0]        # outer south wall
   - [18.0, 0.0, 18.0, 16.0]      # outer east wall
@@ -79,39 +79,46 @@ circles:                       # [x, y, radius]
   - [16.8, 11.0, 0.22]   # chair, office 1
   - [16.5, 14.5, 0.22]   # chair, office 2
   - [14.4, 15.6, 0.2]    # plant, office 2
-pedestrians:                    # route walked forth and back; wait: s paused at each end
+pedestrians:                    # route walked forth and back; wait: s paused at each end; pauses: s at each
+                                # waypoint; walking_group: members walk abreast on offset routes
   # walks the main corridor H1
   - {route: [[0.8, 8.3], [17.4, 8.3]], speed: 0.9, radius: 0.25, wait: 2.0, group: [low, medium, high]}
   # walks V1, crossing the central junction
-  - {route: [[9.0, 0.6], [9.0, 15.4]], speed: 0.8, radius: 0.25, wait: 3.0, group: [low, medium, high]}
-  # waits in the waiting area, then crosses into H1
-  - {route: [[0.8, 12.0], [3.6, 12.0], [4.2, 9.6], [4.2, 8.3]], speed: 0.6, radius: 0.22, wait: 15.0, group: [low, medium, high]}
+  - {route: [[9.0, 0.6], [9.0, 15.4]], speed: 0.8, radius: 0.25, wait: 3.0, group: [low, medium, high], start_delay: 4.0}
+  # waits in the waiting area, then crosses into H1, stopping at the corridor's edge
+  - {route: [[0.8, 12.0], [3.6, 12.0], [4.2, 9.6], [4.2, 8.3]], speed: 0.6, radius: 0.22, wait: 15.0, group: [low, medium, high], pauses: [0.0, 0.0, 3.0, 0.0]}
   # from H1 to the reception desk, waits there
   - {route: [[11.8, 8.0], [11.6, 12.5]], speed: 0.7, radius: 0.24, wait: 8.0, group: [low, medium, high]}
-  # office 1 -> reception -> H1
-  - {route: [[16.0, 11.8], [14.6, 11.0], [13.4, 11.0], [13.4, 8.2], [12.0, 8.2]], speed: 0.8, radius: 0.23, wait: 4.0, group: [low, medium, high]}
-  # fast walker in H1
-  - {route: [[17.2, 7.9], [6.0, 7.9]], speed: 1.1, radius: 0.24, wait: 1.0, group: [medium, high]}
+  # office 1 -> reception -> H1, stopping at the desk
+  - {route: [[16.0, 11.8], [14.6, 11.0], [13.4, 11.0], [13.4, 8.2], [12.0, 8.2]], speed: 0.8, radius: 0.23, wait: 4.0, group: [low, medium, high], pauses: [0.0, 0.0, 3.0, 0.0, 0.0]}
+  # two visitors walking H1 briskly, side by side (1/2)
+  - {route: [[17.2, 7.9], [6.0, 7.9]], speed: 1.0, radius: 0.24, wait: 1.0, group: [medium, high], start_delay: 2.0, walking_group: visitors}
+  # two visitors walking H1 briskly, side by side (2/2)
+  - {route: [[17.2, 8.45], [6.0, 8.45]], speed: 1.0, radius: 0.23, wait: 1.0, group: [medium, high], start_delay: 2.0, walking_group: visitors}
   # V1 -> waiting area, waits
-  - {route: [[9.2, 15.0], [9.2, 12.5], [7.3, 12.4], [5.0, 12.0]], speed: 0.7, radius: 0.25, wait: 10.0, group: [medium, high]}
-  # nurse: room A -> H1 -> room B
-  - {route: [[2.0, 5.5], [2.0, 8.5], [6.0, 8.5], [6.0, 5.5]], speed: 0.8, radius: 0.22, wait: 4.0, group: [medium, high]}
+  - {route: [[9.2, 15.0], [9.2, 12.5], [7.3, 12.4], [5.0, 12.0]], speed: 0.7, radius: 0.25, wait: 10.0, group: [medium, high], pauses: [0.0, 2.0, 0.0, 0.0]}
+  # nurse: room A -> H1 -> room B, pausing at each door
+  - {route: [[2.0, 5.5], [2.0, 8.5], [6.0, 8.5], [6.0, 5.5]], speed: 0.8, radius: 0.22, wait: 4.0, group: [medium, high], pauses: [0.0, 2.0, 2.0, 0.0]}
   # porter: H2 -> V2 -> H1
   - {route: [[11.0, 3.5], [17.1, 3.5], [17.1, 7.9], [12.0, 7.9]], speed: 0.8, radius: 0.24, wait: 2.0, group: [medium, high]}
   # queues at the reception (mostly standing)
   - {route: [[11.4, 12.8], [10.8, 12.8]], speed: 0.3, radius: 0.25, wait: 20.0, group: [medium, high]}
   # hurried walker in H1
-  - {route: [[1.0, 8.5], [17.4, 8.5]], speed: 1.2, radius: 0.24, wait: 0.5, group: [high]}
-  # walks V1 the other way
-  - {route: [[9.4, 15.4], [9.4, 0.6]], speed: 1.0, radius: 0.23, wait: 1.0, group: [high]}
+  - {route: [[1.0, 8.5], [17.4, 8.5]], speed: 1.2, radius: 0.24, wait: 0.5, group: [high], start_delay: 6.0}
+  # a family of three walking abreast in H1 (three abreast leave no room to pass in its 2 m) (1/3)
+  - {route: [[14.0, 8.0], [6.5, 8.0]], speed: 0.9, radius: 0.23, wait: 1.0, group: [high], walking_group: family}
+  # a family of three walking abreast in H1 (three abreast leave no room to pass in its 2 m) (2/3)
+  - {route: [[14.0, 7.55], [6.5, 7.55]], speed: 0.9, radius: 0.22, wait: 1.0, group: [high], walking_group: family}
+  # a family of three walking abreast in H1 (three abreast leave no room to pass in its 2 m) (3/3)
+  - {route: [[14.0, 8.45], [6.5, 8.45]], speed: 0.9, radius: 0.24, wait: 1.0, group: [high], walking_group: family}
   # waiting area -> V1
   - {route: [[0.8, 12.0], [6.8, 12.0], [7.4, 12.5], [8.9, 12.5], [8.9, 10.0]], speed: 0.7, radius: 0.22, wait: 6.0, group: [high]}
-  # office 2 -> reception -> V1
-  - {route: [[16.0, 13.6], [14.6, 14.0], [13.4, 14.0], [12.5, 14.4], [10.6, 13.2], [9.0, 13.2]], speed: 0.8, radius: 0.23, wait: 5.0, group: [high]}
+  # office 2 -> reception -> V1, stopping at the desk
+  - {route: [[16.0, 13.6], [14.6, 14.0], [13.4, 14.0], [12.5, 14.4], [10.6, 13.2], [9.0, 13.2]], speed: 0.8, radius: 0.23, wait: 5.0, group: [high], pauses: [0.0, 0.0, 0.0, 4.0, 0.0, 0.0]}
   # patient walking in room B
   - {route: [[6.5, 1.8], [6.5, 6.2]], speed: 0.4, radius: 0.25, wait: 5.0, group: [high]}
   # storage -> across H2 -> supply room
-  - {route: [[12.5, 1.5], [12.5, 3.3], [12.0, 3.3], [12.0, 5.6]], speed: 0.7, radius: 0.23, wait: 3.0, group: [high]}
+  - {route: [[12.5, 1.5], [12.5, 3.3], [12.0, 3.3], [12.0, 5.6]], speed: 0.7, radius: 0.23, wait: 3.0, group: [high], start_delay: 3.0}
 tasks:                          # start [x, y, yaw], goal [x, y]; same 30 pairs per density
   # low density: tasks 0-29
   - {start: [16.97, 6.03, 2.413], goal: [9.1, 8.07], seed: 0, group: low}  # planned path 9.4 m

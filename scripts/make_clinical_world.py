@@ -194,15 +194,28 @@ def offset_route(route: list[list[float]], d: float) -> list[list[float]]:
 
 
 def _party(
-    route: list[list[float]], offsets: list[float], speed: float, radii: list[float], wait: float,
-    groups: list[str], label: str, note: str, start_delay: float = 0.0,
+    route: list[list[float]],
+    offsets: list[float],
+    speed: float,
+    radii: list[float],
+    wait: float,
+    groups: list[str],
+    label: str,
+    note: str,
+    start_delay: float = 0.0,
 ) -> list[Walker]:
     """A walking group: member i on ``route`` shifted ``offsets[i]`` m to its left (centre to centre; 0 = on
     the route), all at one speed, pausing and starting together."""
     return [
         Walker(
-            offset_route(route, o) if o else route, speed, r, wait, groups, f"{note} ({i + 1}/{len(radii)})",
-            start_delay=start_delay, walking_group=label,
+            offset_route(route, o) if o else route,
+            speed,
+            r,
+            wait,
+            groups,
+            f"{note} ({i + 1}/{len(radii)})",
+            start_delay=start_delay,
+            walking_group=label,
         )
         for i, (o, r) in enumerate(zip(offsets, radii, strict=True))
     ]
@@ -213,53 +226,96 @@ PEDESTRIANS: list[Walker] = [
     Walker([[0.8, 8.3], [17.4, 8.3]], 0.9, 0.25, 2.0, LOW, "walks the main corridor H1"),
     Walker([[9.0, 0.6], [9.0, 15.4]], 0.8, 0.25, 3.0, LOW, "walks V1, crossing the central junction", start_delay=4.0),
     Walker(
-        [[0.8, 12.0], [3.6, 12.0], [4.2, 9.6], [4.2, 8.3]], 0.6, 0.22, 15.0, LOW,
+        [[0.8, 12.0], [3.6, 12.0], [4.2, 9.6], [4.2, 8.3]],
+        0.6,
+        0.22,
+        15.0,
+        LOW,
         "waits in the waiting area, then crosses into H1, stopping at the corridor's edge",
         pauses=[0.0, 0.0, 3.0, 0.0],
     ),
     Walker([[11.8, 8.0], [11.6, 12.5]], 0.7, 0.24, 8.0, LOW, "from H1 to the reception desk, waits there"),
     Walker(
-        [[16.0, 11.8], [14.6, 11.0], [13.4, 11.0], [13.4, 8.2], [12.0, 8.2]], 0.8, 0.23, 4.0, LOW,
-        "office 1 -> reception -> H1, stopping at the desk", pauses=[0.0, 0.0, 3.0, 0.0, 0.0],
+        [[16.0, 11.8], [14.6, 11.0], [13.4, 11.0], [13.4, 8.2], [12.0, 8.2]],
+        0.8,
+        0.23,
+        4.0,
+        LOW,
+        "office 1 -> reception -> H1, stopping at the desk",
+        pauses=[0.0, 0.0, 3.0, 0.0, 0.0],
     ),
     # medium: +6
     *_party(
-        [[17.2, 7.9], [6.0, 7.9]], [0.0, -0.55], 1.0, [0.24, 0.23], 1.0, MED, "visitors",
-        "two visitors walking H1 briskly, side by side", start_delay=2.0,
+        [[17.2, 7.9], [6.0, 7.9]],
+        [0.0, -0.55],
+        1.0,
+        [0.24, 0.23],
+        1.0,
+        MED,
+        "visitors",
+        "two visitors walking H1 briskly, side by side",
+        start_delay=2.0,
     ),
     Walker(
-        [[9.2, 15.0], [9.2, 12.5], [7.3, 12.4], [5.0, 12.0]], 0.7, 0.25, 10.0, MED, "V1 -> waiting area, waits",
+        [[9.2, 15.0], [9.2, 12.5], [7.3, 12.4], [5.0, 12.0]],
+        0.7,
+        0.25,
+        10.0,
+        MED,
+        "V1 -> waiting area, waits",
         pauses=[0.0, 2.0, 0.0, 0.0],
     ),
     Walker(
-        [[2.0, 5.5], [2.0, 8.5], [6.0, 8.5], [6.0, 5.5]], 0.8, 0.22, 4.0, MED,
-        "nurse: room A -> H1 -> room B, pausing at each door", pauses=[0.0, 2.0, 2.0, 0.0],
+        [[2.0, 5.5], [2.0, 8.5], [6.0, 8.5], [6.0, 5.5]],
+        0.8,
+        0.22,
+        4.0,
+        MED,
+        "nurse: room A -> H1 -> room B, pausing at each door",
+        pauses=[0.0, 2.0, 2.0, 0.0],
     ),
     Walker([[11.0, 3.5], [17.1, 3.5], [17.1, 7.9], [12.0, 7.9]], 0.8, 0.24, 2.0, MED, "porter: H2 -> V2 -> H1"),
     Walker([[11.4, 12.8], [10.8, 12.8]], 0.3, 0.25, 20.0, MED, "queues at the reception (mostly standing)"),
     # high: +7
     Walker([[1.0, 8.5], [17.4, 8.5]], 1.2, 0.24, 0.5, HIGH, "hurried walker in H1", start_delay=6.0),
     *_party(
-        [[14.0, 8.0], [6.5, 8.0]], [0.0, 0.45, -0.45], 0.9, [0.23, 0.22, 0.24], 1.0, HIGH, "family",
+        [[14.0, 8.0], [6.5, 8.0]],
+        [0.0, 0.45, -0.45],
+        0.9,
+        [0.23, 0.22, 0.24],
+        1.0,
+        HIGH,
+        "family",
         "a family of three walking abreast in H1 (three abreast leave no room to pass in its 2 m)",
     ),
     Walker(
         [[0.8, 12.0], [6.8, 12.0], [7.4, 12.5], [8.9, 12.5], [8.9, 10.0]], 0.7, 0.22, 6.0, HIGH, "waiting area -> V1"
     ),
     Walker(
-        [[16.0, 13.6], [14.6, 14.0], [13.4, 14.0], [12.5, 14.4], [10.6, 13.2], [9.0, 13.2]], 0.8, 0.23, 5.0, HIGH,
-        "office 2 -> reception -> V1, stopping at the desk", pauses=[0.0, 0.0, 0.0, 4.0, 0.0, 0.0],
+        [[16.0, 13.6], [14.6, 14.0], [13.4, 14.0], [12.5, 14.4], [10.6, 13.2], [9.0, 13.2]],
+        0.8,
+        0.23,
+        5.0,
+        HIGH,
+        "office 2 -> reception -> V1, stopping at the desk",
+        pauses=[0.0, 0.0, 0.0, 4.0, 0.0, 0.0],
     ),
     Walker([[6.5, 1.8], [6.5, 6.2]], 0.4, 0.25, 5.0, HIGH, "patient walking in room B"),
     Walker(
-        [[12.5, 1.5], [12.5, 3.3], [12.0, 3.3], [12.0, 5.6]], 0.7, 0.23, 3.0, HIGH,
-        "storage -> across H2 -> supply room", start_delay=3.0,
+        [[12.5, 1.5], [12.5, 3.3], [12.0, 3.3], [12.0, 5.6]],
+        0.7,
+        0.23,
+        3.0,
+        HIGH,
+        "storage -> across H2 -> supply room",
+        start_delay=3.0,
     ),
 ]
 
 DENSITIES = {
     "low": "5 pedestrians: corridor walkers, a waiting visitor, reception and office traffic",
-    "medium": "11 pedestrians: + two visitors walking together, a nurse between rooms, a porter loop, a reception queue",
+    "medium": "11 pedestrians: + two visitors walking together, a nurse between rooms, a porter loop, a reception "
+    "queue",
     "high": "19 pedestrians: + a hurried walker, a family of three abreast in H1, cross traffic from offices, "
     "storage and rooms",
 }
@@ -307,8 +363,7 @@ def world_dict(tasks: list[dict]) -> dict:
         "name": "clinical",
         "description": "held-out clinical-logistics floor, 18 m x 16 m (scripts/make_clinical_world.py)",
         "densities": {
-            k: {"pedestrians": sum(k in p.groups for p in PEDESTRIANS), "description": v}
-            for k, v in DENSITIES.items()
+            k: {"pedestrians": sum(k in p.groups for p in PEDESTRIANS), "description": v} for k, v in DENSITIES.items()
         },
         "segments": [w for w, _ in WALLS],
         "boxes": [{"center": c, "size": s, "yaw": y} for c, s, y, _ in BOXES],

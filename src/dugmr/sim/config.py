@@ -325,4 +325,3 @@ class EnvConfig:
                 f"world.min_gap={self.world.min_gap} must be >= 2 * planner.blocked_distance + planner.resolution "
                 f"({2 * pl.blocked_distance + pl.resolution:.2f}) or the planner may find no cell in a gap"
             )
-

@@ -28,7 +28,6 @@ from dugmr.sim import kernels
 from dugmr.sim.config import PEDESTRIAN_MODES, AnimatedConfig, PedestrianConfig
 from dugmr.sim.geometry import closest_point_on_segments
 
-
 REACTIVE, ANIMATED, UNAWARE = (PEDESTRIAN_MODES.index(m) for m in ("reactive", "animated", "unaware"))
 
 

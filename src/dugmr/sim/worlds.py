@@ -671,7 +671,9 @@ class FileWorld:
         fixed = torch.tensor(sp.ped_mode or [-1] * p, dtype=torch.long).reshape(1, p).expand(t, p)
         u = torch.empty(t, p, dtype=torch.float64)
         for i, seed in enumerate(sp.task_seed.tolist()):  # a world file's tasks: once, at load
-            u[i] = torch.rand(p, generator=torch.Generator().manual_seed(7919 * int(seed) + 104729), dtype=torch.float64)
+            u[i] = torch.rand(
+                p, generator=torch.Generator().manual_seed(7919 * int(seed) + 104729), dtype=torch.float64
+            )
         return torch.where(fixed >= 0, fixed, draw_modes(mix, u))
 
     def _ped_groups(self) -> list[tuple[str, ...]]:

@@ -13,3 +13,6 @@ tasks_per_density: null       # null = all 30; a small number for smoke runs (th
 seeds: [0, 1, 2]              # evaluation seeds: each reruns every task with another noise stream (LiDAR noise and
                               # dropouts; the scripted pedestrians then meet another robot path); tasks stay fixed
 batch_size: null              # envs simulated together; null = every selected task in one batch
+# The pedestrians' behaviour on this benchmark, merged over env.pedestrians (docs/benchmark.md, "Pedestrian
+# condition"): null = the training config's (every pedestrian reactive).
+pedestrians: null

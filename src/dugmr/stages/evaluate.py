@@ -311,6 +311,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         collision_distance=float(bm.collision_distance),
         world_file=str(resolve_world_file(str(bm.world_file))) if world_tasks else None,
     )
+    if bm.get("pedestrians"):  # the benchmark's pedestrian condition (modes, perception of the robot) over env's
+        merged = OmegaConf.merge(OmegaConf.create(env_cfg.get("pedestrians", {})), bm.pedestrians)
+        env_cfg["pedestrians"] = OmegaConf.to_container(merged, resolve=True)
     size = len(tasks) if size is None else int(size)
     chunks = [tasks[i : i + size] for i in range(0, len(tasks), size)]
     method = method_name(node, req["observation"])

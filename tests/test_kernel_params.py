@@ -4,6 +4,7 @@ writes every slot exactly once, with the configuration field the name says."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,7 +16,7 @@ from dugmr.observations import prediction
 from dugmr.observations.config import PredictionConfig
 from dugmr.perception import kernels as pk
 from dugmr.sim import kernels as sk
-from dugmr.sim.config import PedestrianConfig
+from dugmr.sim.config import PEDESTRIAN_MODES, AnimatedConfig, PedestrianConfig
 from dugmr.sim.pedestrians import ped_params
 
 # (module, slot names, prefix of their index constants, whether the prefix is the table's alone)
@@ -54,11 +55,24 @@ def test_robot_step_params_writes_each_slot_once_from_its_field():
     cfg = SimpleNamespace(
         robot=SimpleNamespace(v_max=1.5, w_max=2.5, acc_v=3.5, acc_w=4.5, radius=5.5),
         planner=SimpleNamespace(resolution=6.5, size=(70, 80)),
-        reward=reward, dt=7.5, collision_distance=8.5, goal_tolerance=9.5, max_steps=90,
+        reward=reward,
+        dt=7.5,
+        collision_distance=8.5,
+        goal_tolerance=9.5,
+        max_steps=90,
     )
     expected = {
-        "v_max": 1.5, "w_max": 2.5, "acc_v": 3.5, "acc_w": 4.5, "radius": 5.5, "plan_resolution": 6.5,
-        "plan_rows": 70, "plan_cols": 80, "dt": 7.5, "collision_distance": 8.5, "goal_tolerance": 9.5,
+        "v_max": 1.5,
+        "w_max": 2.5,
+        "acc_v": 3.5,
+        "acc_w": 4.5,
+        "radius": 5.5,
+        "plan_resolution": 6.5,
+        "plan_rows": 70,
+        "plan_cols": 80,
+        "dt": 7.5,
+        "collision_distance": 8.5,
+        "goal_tolerance": 9.5,
         "max_steps": 90,
     } | {f.name: getattr(reward, f.name) for f in dataclasses.fields(reward)}
     prm = sk.robot_step_params(cfg)
@@ -69,23 +83,53 @@ def test_robot_step_params_writes_each_slot_once_from_its_field():
 
 
 def test_ped_params_writes_each_slot_once_from_its_field():
-    cfg = _distinct(PedestrianConfig(), 10.0)
+    an = AnimatedConfig(robot_strength=1.25, robot_range=0.35, fov=120.0, view_range=3.75, reaction_delay=0.45)
+    cfg = dataclasses.replace(_distinct(PedestrianConfig(), 10.0), animated=an)
     prm = ped_params(cfg)
     assert prm.dtype == np.float64 and prm.shape == (len(sk.PED_PARAMS),)
-    values = [getattr(cfg, n) for n in sk.PED_PARAMS]
+    animated = {
+        "animated_strength": 1.25, "animated_range": 0.35, "animated_cos_half_fov": math.cos(math.pi / 3),
+        "animated_view_range": 3.75, "animated_delay": 0.45,
+    }  # fmt: skip
+    values = [animated[n] if n in animated else getattr(cfg, n) for n in sk.PED_PARAMS]
     assert len(set(values)) == len(values)
     np.testing.assert_array_equal(prm, values)
 
 
+def test_mode_codes_of_the_kernel_are_the_config_order():
+    assert (sk._MODE_REACTIVE, sk._MODE_ANIMATED, sk._MODE_UNAWARE) == tuple(
+        PEDESTRIAN_MODES.index(m) for m in ("reactive", "animated", "unaware")
+    )
+
+
 def test_dugm_params_writes_each_slot_once_from_its_field():
     cfg = PredictionConfig(
-        speed_cap=1.5, isotropic_speed=0.25, sigma_a=0.75, eps=1e-3, lambda_min=2e-3, chi2_max=7.0,
-        s_a=(2.0, 0.5), s_v=(4.0, 0.25), lambda_max=(0.81, 0.04),
+        speed_cap=1.5,
+        isotropic_speed=0.25,
+        sigma_a=0.75,
+        eps=1e-3,
+        lambda_min=2e-3,
+        chi2_max=7.0,
+        s_a=(2.0, 0.5),
+        s_v=(4.0, 0.25),
+        lambda_max=(0.81, 0.04),
     )
     expected = {
-        "speed_cap": 1.5, "isotropic_speed": 0.25, "sigma_a": 0.75, "eps": 1e-3, "lambda_min": 2e-3, "chi2_max": 7.0,
-        "s_a_par": 2.0, "s_a_perp": 0.5, "s_v_par": 4.0, "s_v_perp": 0.25, "lambda_max_par": 0.81,
-        "lambda_max_perp": 0.04, "iso_s_a": 1.0, "iso_s_v": 1.0, "iso_lambda_max": 0.18,  # geometric means
+        "speed_cap": 1.5,
+        "isotropic_speed": 0.25,
+        "sigma_a": 0.75,
+        "eps": 1e-3,
+        "lambda_min": 2e-3,
+        "chi2_max": 7.0,
+        "s_a_par": 2.0,
+        "s_a_perp": 0.5,
+        "s_v_par": 4.0,
+        "s_v_perp": 0.25,
+        "lambda_max_par": 0.81,
+        "lambda_max_perp": 0.04,
+        "iso_s_a": 1.0,
+        "iso_s_v": 1.0,
+        "iso_lambda_max": 0.18,  # geometric means
     }
     prm = prediction._dugm_params(cfg)
     assert sorted(expected) == sorted(prediction.DUGM_PARAMS)

@@ -231,3 +231,37 @@ def test_bad_pedestrian_fields_are_refused_by_name(ped, message):
     data = dict(WORLD, pedestrians=[{"route": [[-5, 0], [0, 0], [5, 0]], **ped}])
     with pytest.raises(WorldFileError, match=message):
         WorldSpec.from_dict(data)
+
+
+@needs_numba
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_modes_torch_equals_numba_on_random_states(seed):
+    """The fused kernel against the torch reference with every mode, walking groups, pauses and sight timers."""
+    from test_pedestrians import random_state
+
+    base = random_state(seed)
+    g = torch.Generator().manual_seed(seed + 50)
+    b, p = base["ped_mask"].shape
+    base["ped_mode"] = torch.randint(0, 3, (b, p), generator=g)
+    base["ped_party"] = torch.where(torch.rand(b, p, generator=g) < 0.4, torch.randint(0, 2, (b, p), generator=g), -1)
+    base["ped_pause"] = torch.where(torch.rand(b, p, 3, generator=g) < 0.5, 1.5, 0.0)
+    base["ped_seen"] = torch.randint(0, 8, (b, p), generator=g).float() * DT + 0.05  # off the delay's grid
+    an = AnimatedConfig(robot_strength=1.5, robot_range=0.4, fov=150.0, view_range=5.0, reaction_delay=0.3)
+    cfg = dataclasses.replace(PedestrianConfig(), animated=an)
+    robot = torch.rand(b, 2, generator=torch.Generator().manual_seed(seed + 100)) * 4 - 2
+    # keep the sight decisions away from their thresholds (random data: checked, not assumed)
+    d = torch.linalg.vector_norm(base["ped_pos"] - robot[:, None], dim=-1)
+    assert ((d - an.view_range).abs() > 1e-3).all()
+    out = {}
+    for backend in ("torch", "numba"):
+        s = {k: v.clone() for k, v in base.items()}
+        step_pedestrians(s, robot, ROBOT_R, cfg, DT, backend)
+        out[backend] = s
+    m = base["ped_mask"]
+    assert (base["ped_mode"][m] == ANIMATED).any() and (base["ped_party"][m] >= 0).any()
+    for key in ("ped_wp", "ped_dir"):
+        assert torch.equal(out["torch"][key][m], out["numba"][key][m]), key
+    for key in ("ped_timer", "ped_seen"):
+        torch.testing.assert_close(out["numba"][key][m], out["torch"][key][m], rtol=1e-5, atol=1e-5, msg=key)
+    for key in ("ped_pos", "ped_vel"):
+        torch.testing.assert_close(out["numba"][key], out["torch"][key], rtol=1e-4, atol=1e-4, msg=key)

@@ -344,9 +344,21 @@ class NavEnv(EnvBase):
             uniform = torch.rand(self.num_envs, lid.num_beams, generator=self._rng)
             np.copyto(consumer.pose, pose.numpy())
             kernels.scan_publish(
-                pose[:, :2], pose[:, 2], s["segments"], s["seg_mask"], circles, circ_mask, lid.range_max,
-                noise, uniform, s["noise_std"], s["dropout"], lid.range_min,
-                consumer.scan, consumer.ctl, consumer.progress_slot,
+                pose[:, :2],
+                pose[:, 2],
+                s["segments"],
+                s["seg_mask"],
+                circles,
+                circ_mask,
+                lid.range_max,
+                noise,
+                uniform,
+                s["noise_std"],
+                s["dropout"],
+                lid.range_min,
+                consumer.scan,
+                consumer.ctl,
+                consumer.progress_slot,
             )
             return torch.from_numpy(consumer.scan)  # a fresh array at every begin()
         ranges = geometry.raycast(

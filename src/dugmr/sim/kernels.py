@@ -49,25 +49,114 @@ _FORCE_CUTOFF = 20.0  # obstacle forces below exp(-20) of A_w are not evaluated 
 
 # robot_step_params: robot, terminations, nominal reward (rewards.RewardConfig fields), planner grid.
 ROBOT_PARAMS = (
-    "v_max", "w_max", "acc_v", "acc_w", "dt", "radius", "collision_distance", "goal_tolerance", "max_steps",
-    "progress", "goal", "collision", "timeout", "near", "near_range", "near_anchor", "close", "close_speed",
-    "reg_const", "reg_turn", "reg_turn_free", "reg_slow", "reg_slow_speed", "reg_dv", "reg_dv_scale", "reg_dw",
-    "reg_dw_scale", "plan_resolution", "plan_rows", "plan_cols",
+    "v_max",
+    "w_max",
+    "acc_v",
+    "acc_w",
+    "dt",
+    "radius",
+    "collision_distance",
+    "goal_tolerance",
+    "max_steps",
+    "progress",
+    "goal",
+    "collision",
+    "timeout",
+    "near",
+    "near_range",
+    "near_anchor",
+    "close",
+    "close_speed",
+    "reg_const",
+    "reg_turn",
+    "reg_turn_free",
+    "reg_slow",
+    "reg_slow_speed",
+    "reg_dv",
+    "reg_dv_scale",
+    "reg_dw",
+    "reg_dw_scale",
+    "plan_resolution",
+    "plan_rows",
+    "plan_cols",
 )
-(_R_V_MAX, _R_W_MAX, _R_ACC_V, _R_ACC_W, _R_DT, _R_RADIUS, _R_COLLISION_DISTANCE, _R_GOAL_TOLERANCE, _R_MAX_STEPS,
- _R_PROGRESS, _R_GOAL, _R_COLLISION, _R_TIMEOUT, _R_NEAR, _R_NEAR_RANGE, _R_NEAR_ANCHOR, _R_CLOSE, _R_CLOSE_SPEED,
- _R_REG_CONST, _R_REG_TURN, _R_REG_TURN_FREE, _R_REG_SLOW, _R_REG_SLOW_SPEED, _R_REG_DV, _R_REG_DV_SCALE, _R_REG_DW,
- _R_REG_DW_SCALE, _R_PLAN_RESOLUTION, _R_PLAN_ROWS, _R_PLAN_COLS) = range(len(ROBOT_PARAMS))
+(
+    _R_V_MAX,
+    _R_W_MAX,
+    _R_ACC_V,
+    _R_ACC_W,
+    _R_DT,
+    _R_RADIUS,
+    _R_COLLISION_DISTANCE,
+    _R_GOAL_TOLERANCE,
+    _R_MAX_STEPS,
+    _R_PROGRESS,
+    _R_GOAL,
+    _R_COLLISION,
+    _R_TIMEOUT,
+    _R_NEAR,
+    _R_NEAR_RANGE,
+    _R_NEAR_ANCHOR,
+    _R_CLOSE,
+    _R_CLOSE_SPEED,
+    _R_REG_CONST,
+    _R_REG_TURN,
+    _R_REG_TURN_FREE,
+    _R_REG_SLOW,
+    _R_REG_SLOW_SPEED,
+    _R_REG_DV,
+    _R_REG_DV_SCALE,
+    _R_REG_DW,
+    _R_REG_DW_SCALE,
+    _R_PLAN_RESOLUTION,
+    _R_PLAN_ROWS,
+    _R_PLAN_COLS,
+) = range(len(ROBOT_PARAMS))
 
-# pedestrians.ped_params: the social-force constants, each the PedestrianConfig field of the same name. A new
+# pedestrians.ped_params: the social-force constants, each the PedestrianConfig field of the same name (the
+# animated_* ones: PedestrianConfig.animated's fields, the field of view as the cosine of its half angle). A new
 # constant: its name here (anywhere in the tuple), its _P_ constant in the same place below, the field in
 # PedestrianConfig, and prm[_P_<NAME>] in _ped_step_kernel.
 PED_PARAMS = (
-    "tau", "agent_strength", "agent_range", "anisotropy", "robot_strength", "wall_strength", "wall_range",
-    "max_speed_factor", "waypoint_tolerance", "evasion", "slide", "robot_range",
+    "tau",
+    "agent_strength",
+    "agent_range",
+    "anisotropy",
+    "robot_strength",
+    "wall_strength",
+    "wall_range",
+    "max_speed_factor",
+    "waypoint_tolerance",
+    "evasion",
+    "slide",
+    "robot_range",
+    "animated_strength",
+    "animated_range",
+    "animated_cos_half_fov",
+    "animated_view_range",
+    "animated_delay",
 )
-(_P_TAU, _P_AGENT_STRENGTH, _P_AGENT_RANGE, _P_ANISOTROPY, _P_ROBOT_STRENGTH, _P_WALL_STRENGTH, _P_WALL_RANGE,
- _P_MAX_SPEED_FACTOR, _P_WAYPOINT_TOLERANCE, _P_EVASION, _P_SLIDE, _P_ROBOT_RANGE) = range(len(PED_PARAMS))
+(
+    _P_TAU,
+    _P_AGENT_STRENGTH,
+    _P_AGENT_RANGE,
+    _P_ANISOTROPY,
+    _P_ROBOT_STRENGTH,
+    _P_WALL_STRENGTH,
+    _P_WALL_RANGE,
+    _P_MAX_SPEED_FACTOR,
+    _P_WAYPOINT_TOLERANCE,
+    _P_EVASION,
+    _P_SLIDE,
+    _P_ROBOT_RANGE,
+    _P_ANIMATED_STRENGTH,
+    _P_ANIMATED_RANGE,
+    _P_ANIMATED_COS_HALF_FOV,
+    _P_ANIMATED_VIEW_RANGE,
+    _P_ANIMATED_DELAY,
+) = range(len(PED_PARAMS))
+# ped_mode codes (dugmr.sim.config.PEDESTRIAN_MODES; spelled here for numba's cache, checked in the tests)
+_MODE_REACTIVE, _MODE_ANIMATED, _MODE_UNAWARE = 0, 1, 2
 
 # Rows of robot_step's reward-term output: rewards.NOMINAL_TERMS. The row constants are spelled here (the cache
 # reason above) and the names checked against the term list at import, so a term added, renamed or moved there
@@ -227,8 +316,25 @@ if AVAILABLE:
 
     @njit(cache=True, nogil=True)
     def _scan_publish_kernel(  # pragma: no cover
-        ox, oy, heading, cos_rel, sin_rel, seg, seg_mask, circ, circ_mask, max_range,
-        noise, uniform, noise_std, dropout, range_min, range_max, out, progress, slot,
+        ox,
+        oy,
+        heading,
+        cos_rel,
+        sin_rel,
+        seg,
+        seg_mask,
+        circ,
+        circ_mask,
+        max_range,
+        noise,
+        uniform,
+        noise_std,
+        dropout,
+        range_min,
+        range_max,
+        out,
+        progress,
+        slot,
     ):
         """Ray cast and noise environment by environment, storing ``b + 1`` into ``progress[slot]`` (an
         atomic store) once row ``b`` of ``out`` is final: a consumer on another thread can start on it.
@@ -624,6 +730,10 @@ if AVAILABLE:
         radius,
         wait,
         mask,
+        mode,
+        party,
+        pause,
+        seen,
         seg,
         seg_mask,
         circ,
@@ -637,12 +747,15 @@ if AVAILABLE:
         o_wp,
         o_dir,
         o_timer,
+        o_seen,
     ):  # pragma: no cover
         # prm: see pedestrians.ped_params (PED_PARAMS).
         tau, a_p, b_p = prm[_P_TAU], prm[_P_AGENT_STRENGTH], prm[_P_AGENT_RANGE]
         lam, a_r, b_r = prm[_P_ANISOTROPY], prm[_P_ROBOT_STRENGTH], prm[_P_ROBOT_RANGE]
         a_w, b_w, cap_f = prm[_P_WALL_STRENGTH], prm[_P_WALL_RANGE], prm[_P_MAX_SPEED_FACTOR]
         tol, ev, sl = prm[_P_WAYPOINT_TOLERANCE], prm[_P_EVASION], prm[_P_SLIDE]
+        a_a, b_a, cos_fov = prm[_P_ANIMATED_STRENGTH], prm[_P_ANIMATED_RANGE], prm[_P_ANIMATED_COS_HALF_FOV]
+        view, delay = prm[_P_ANIMATED_VIEW_RANGE], prm[_P_ANIMATED_DELAY]
         n_env, n_ped = pos.shape[0], pos.shape[1]
         n_seg, n_circ = seg.shape[1], circ.shape[1]
         for b in range(first, n_env, stride):  # environments first, first + stride, ... (run_chunked)
@@ -677,6 +790,7 @@ if AVAILABLE:
                     o_wp[b, i] = w_i
                     o_dir[b, i] = d_i
                     o_timer[b, i] = tm
+                    o_seen[b, i] = 0.0
                     continue
                 # Waypoint logic (same order as the torch reference).
                 tx = route[b, i, w_i, 0] - px
@@ -687,6 +801,8 @@ if AVAILABLE:
                     if nxt > last or nxt < 0:
                         d_i = -d_i
                         tm = wait[b, i]
+                    elif pause[b, i, w_i] > 0:  # an intermediate waypoint with a pause
+                        tm = pause[b, i, w_i]
                     else:
                         tm = max(tm - dt, 0.0)
                     w_i = min(max(w_i + d_i, 0), last)
@@ -708,8 +824,9 @@ if AVAILABLE:
                     hx = ex
                     hy = ey
                 r_i = radius[b, i]
+                g_i = party[b, i]
                 for j in range(n_ped):
-                    if j == i or not mask[b, j]:
+                    if j == i or not mask[b, j] or (g_i >= 0 and party[b, j] == g_i):  # walking groups: no force
                         continue
                     dx = px - pos[b, j, 0]
                     dy = py - pos[b, j, 1]
@@ -720,14 +837,27 @@ if AVAILABLE:
                     m = a_p * math.exp((r_i + radius[b, j] - d) / b_p) * wgt
                     ax += m * (nx - ev * ny)
                     ay += m * (ny + ev * nx)
-                if a_r > 0:
-                    dx = px - robot[b, 0]
-                    dy = py - robot[b, 1]
-                    d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
-                    nx = dx / d
-                    ny = dy / d
+                # The robot, by behaviour mode; every pedestrian keeps its sight timer (s the robot has been in
+                # its forward view), which only the animated use.
+                dx = px - robot[b, 0]
+                dy = py - robot[b, 1]
+                d = max(math.sqrt(dx * dx + dy * dy), 1e-6)
+                nx = dx / d
+                ny = dy / d
+                in_view = -(hx * nx + hy * ny) >= cos_fov and d <= view
+                sn = seen[b, i] + dt if in_view else 0.0
+                o_seen[b, i] = sn
+                md = mode[b, i]
+                a_i, b_i = 0.0, b_r
+                if md == _MODE_REACTIVE:
+                    a_i = a_r
+                elif md == _MODE_ANIMATED:
+                    b_i = b_a
+                    if in_view and sn >= delay - 1e-6:
+                        a_i = a_a
+                if a_i > 0:
                     wgt = lam + (1 - lam) * (1 - (hx * nx + hy * ny)) / 2
-                    m = a_r * math.exp((r_i + robot_radius - d) / b_r) * wgt
+                    m = a_i * math.exp((r_i + robot_radius - d) / b_i) * wgt
                     ax += m * (nx - ev * ny)
                     ay += m * (ny + ev * nx)
                 # Obstacle terms below exp(-_FORCE_CUTOFF) of A_w (3 m from a wall at B_w = 0.15 m) are
@@ -796,6 +926,10 @@ if AVAILABLE:
         radius,
         wait,
         mask,
+        mode,
+        party,
+        pause,
+        seen,
         seg,
         seg_mask,
         circ,
@@ -809,6 +943,7 @@ if AVAILABLE:
         o_wp,
         o_dir,
         o_timer,
+        o_seen,
     ):  # pragma: no cover
         for t in prange(chunks):
             _ped_step_kernel(
@@ -825,6 +960,10 @@ if AVAILABLE:
                 radius,
                 wait,
                 mask,
+                mode,
+                party,
+                pause,
+                seen,
                 seg,
                 seg_mask,
                 circ,
@@ -838,6 +977,7 @@ if AVAILABLE:
                 o_wp,
                 o_dir,
                 o_timer,
+                o_seen,
             )
 
 
@@ -918,9 +1058,24 @@ def scan_publish(
     o = origin.detach().contiguous().numpy()
     cos_rel, sin_rel = _beam_table(out.shape[1])
     _scan_publish_kernel(
-        np.ascontiguousarray(o[:, 0]), np.ascontiguousarray(o[:, 1]), heading.detach().contiguous().numpy(),
-        cos_rel, sin_rel, _np(segments), _np(seg_mask), _np(circles), _np(circ_mask), float(max_range),
-        _np(noise), _np(uniform), _np(noise_std), _np(dropout), float(range_min), float(max_range), out, progress,
+        np.ascontiguousarray(o[:, 0]),
+        np.ascontiguousarray(o[:, 1]),
+        heading.detach().contiguous().numpy(),
+        cos_rel,
+        sin_rel,
+        _np(segments),
+        _np(seg_mask),
+        _np(circles),
+        _np(circ_mask),
+        float(max_range),
+        _np(noise),
+        _np(uniform),
+        _np(noise_std),
+        _np(dropout),
+        float(range_min),
+        float(max_range),
+        out,
+        progress,
         slot,
     )
 
@@ -988,7 +1143,8 @@ def plan(cost: torch.Tensor, goal_rc: torch.Tensor, hops: int) -> tuple[torch.Te
 def ped_step(
     state: dict[str, torch.Tensor], robot_xy: torch.Tensor, robot_radius: float, prm: Any, dt: float
 ) -> dict[str, torch.Tensor]:
-    """Fused social-force step including the wall projection; new pos, vel, wp, dir, timer tensors."""
+    """Fused social-force step including the wall projection and the behaviour modes; new pos, vel, wp, dir,
+    timer and sight-timer (``ped_seen``) tensors."""
     if len(prm) != len(PED_PARAMS):  # numba does not bounds-check: a short parameter list would read garbage
         raise ValueError(f"ped_step needs {len(PED_PARAMS)} parameters (PED_PARAMS), got {len(prm)}")
     pos = state["ped_pos"]
@@ -997,6 +1153,14 @@ def ped_step(
     o_wp = np.empty(tuple(pos.shape[:2]), dtype=np.int64)
     o_dir = np.empty_like(o_wp)
     o_timer = np.empty(tuple(pos.shape[:2]), dtype=np.float32)
+    o_seen = np.empty_like(o_timer)
+    b, p = pos.shape[:2]
+    # Worlds always carry the behaviour fields; a state built by hand without them is all reactive, alone,
+    # without pauses (the model before they existed).
+    mode = state["ped_mode"] if "ped_mode" in state else torch.zeros(b, p, dtype=torch.long)
+    party = state["ped_party"] if "ped_party" in state else torch.full((b, p), -1, dtype=torch.long)
+    pause = state["ped_pause"] if "ped_pause" in state else torch.zeros(state["ped_route"].shape[:3])
+    seen = state["ped_seen"] if "ped_seen" in state else torch.zeros(b, p)
     run_chunked(
         _ped_step_kernel,
         _ped_step_parallel,
@@ -1012,6 +1176,10 @@ def ped_step(
         _np(state["ped_radius"]),
         _np(state["ped_wait"]),
         _np(state["ped_mask"]),
+        _np(mode),
+        _np(party),
+        _np(pause),
+        _np(seen),
         _np(state["segments"]),
         _np(state["seg_mask"]),
         _np(state["circles"]),
@@ -1025,6 +1193,7 @@ def ped_step(
         o_wp,
         o_dir,
         o_timer,
+        o_seen,
     )
     return {
         "ped_pos": torch.from_numpy(o_pos),
@@ -1032,6 +1201,7 @@ def ped_step(
         "ped_wp": torch.from_numpy(o_wp),
         "ped_dir": torch.from_numpy(o_dir),
         "ped_timer": torch.from_numpy(o_timer),
+        "ped_seen": torch.from_numpy(o_seen),
     }
 
 
@@ -1077,9 +1247,17 @@ def robot_step_params(cfg: Any) -> np.ndarray:
     ``ROBOT_PARAMS`` order; every ``RewardConfig`` field has the slot of its name."""
     r, pl = cfg.robot, cfg.planner
     values = {
-        "v_max": r.v_max, "w_max": r.w_max, "acc_v": r.acc_v, "acc_w": r.acc_w, "dt": cfg.dt, "radius": r.radius,
-        "collision_distance": cfg.collision_distance, "goal_tolerance": cfg.goal_tolerance,
-        "max_steps": cfg.max_steps, "plan_resolution": pl.resolution, "plan_rows": pl.size[0],
+        "v_max": r.v_max,
+        "w_max": r.w_max,
+        "acc_v": r.acc_v,
+        "acc_w": r.acc_w,
+        "dt": cfg.dt,
+        "radius": r.radius,
+        "collision_distance": cfg.collision_distance,
+        "goal_tolerance": cfg.goal_tolerance,
+        "max_steps": cfg.max_steps,
+        "plan_resolution": pl.resolution,
+        "plan_rows": pl.size[0],
         "plan_cols": pl.size[1],
     }
     reward = {f.name: getattr(cfg.reward, f.name) for f in dataclasses.fields(cfg.reward)}

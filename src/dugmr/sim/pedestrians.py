@@ -47,6 +47,7 @@ def _notice(
     heading: torch.Tensor,  # [B, P, 2] unit
     n_r: torch.Tensor,  # [B, P, 2] unit, from the robot to the pedestrian
     d_r: torch.Tensor,  # [B, P] centre distance
+    mask: torch.Tensor,  # [B, P] real pedestrians (padding keeps 0)
     an: AnimatedConfig,
     dt: float,
 ) -> torch.Tensor:
@@ -56,7 +57,7 @@ def _notice(
     in_view = (cos_phi >= math.cos(math.radians(an.fov) / 2)) & (d_r <= an.view_range)
     seen = state.get("ped_seen")
     seen = torch.zeros_like(d_r) if seen is None else seen
-    seen = torch.where(in_view, seen + dt, torch.zeros_like(seen))
+    seen = torch.where(in_view & mask, seen + dt, torch.zeros_like(seen))
     state["ped_seen"] = seen
     return in_view & (seen >= an.reaction_delay - 1e-6)  # the 1e-6: a delay of n steps is n steps, not n + 1
 
@@ -64,7 +65,16 @@ def _notice(
 def ped_params(cfg: PedestrianConfig) -> np.ndarray:
     """The social-force constants for :func:`dugmr.sim.kernels.ped_step`: slot ``kernels.PED_PARAMS.index(n)``
     holds the field ``n`` of ``cfg`` (a new constant: see the comment at ``PED_PARAMS``)."""
-    return pack_params(kernels.PED_PARAMS, {n: getattr(cfg, n) for n in kernels.PED_PARAMS}, "ped_params")
+    an = cfg.animated
+    derived = {
+        "animated_strength": an.robot_strength,
+        "animated_range": an.robot_range,
+        "animated_cos_half_fov": math.cos(math.radians(an.fov) / 2),
+        "animated_view_range": an.view_range,
+        "animated_delay": an.reaction_delay,
+    }
+    values = {n: derived[n] if n in derived else getattr(cfg, n) for n in kernels.PED_PARAMS}
+    return pack_params(kernels.PED_PARAMS, values, "ped_params")
 
 
 def step_pedestrians(
@@ -137,15 +147,14 @@ def step_pedestrians(
     # The robot, as each pedestrian's behaviour mode perceives it (PEDESTRIAN_MODES: reactive, animated, unaware).
     mode = state.get("ped_mode")
     an = cfg.animated
-    any_animated = mode is not None and an.robot_strength > 0 and bool((mode == ANIMATED).any())
-    if cfg.robot_strength > 0 or any_animated:
+    if cfg.robot_strength > 0 or mode is not None:
         diff_r = pos - robot_xy[:, None, :]
         d_r = torch.linalg.vector_norm(diff_r, dim=-1).clamp_min(1e-6)
         n_r = diff_r / d_r[..., None]
         if mode is None:  # a state without modes: every pedestrian reactive
             mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.robot_range)
         else:
-            noticed = _notice(state, heading, n_r, d_r, an, dt)
+            noticed = _notice(state, heading, n_r, d_r, mask, an, dt)
             strength = torch.where(mode == REACTIVE, cfg.robot_strength, 0.0)
             strength = torch.where((mode == ANIMATED) & noticed, an.robot_strength, strength)
             rng = torch.where(mode == ANIMATED, an.robot_range, cfg.robot_range)

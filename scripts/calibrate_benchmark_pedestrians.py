@@ -52,7 +52,11 @@ POINTS: dict[str, dict[str, Any]] = {
     "a1_f120_d0.5": _animated(1.0, 120.0, 0.5),
     "a2_f120_d0.5": _animated(2.0, 120.0, 0.5),
     "a2_f180_d0.2": _animated(2.0, 180.0, 0.2),
+    "a4_f180_d0.2": _animated(4.0, 180.0, 0.2),
+    "a2_f180_d0.2_r0.45": _animated(2.0, 180.0, 0.2, rng=0.45),
+    "a4_f180_d0.2_r0.45": _animated(4.0, 180.0, 0.2, rng=0.45),
     "a4_f180_d0_r0.6": _animated(4.0, 180.0, 0.0, rng=0.6),
+    "mix_reactive25_unaware75": {"modes": {"reactive": 0.25, "animated": 0.0, "unaware": 0.75}},
     "mix_reactive50_unaware50": {"modes": {"reactive": 0.5, "animated": 0.0, "unaware": 0.5}},
     "reactive": {"modes": {"reactive": 1.0, "animated": 0.0, "unaware": 0.0}},
 }

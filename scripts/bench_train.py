@@ -3,11 +3,15 @@
     python scripts/bench_train.py                                 # DUGM, default config, 8 updates
     python scripts/bench_train.py --updates 12 --json runs/bench_train.json observation=ogm stage.num_threads=1
     python scripts/bench_train.py --from-metrics runs/nominal_dugm_paper   # the split of a finished/live run
+    python scripts/bench_train.py --updates 4 --contended stage.num_threads=auto  # quiet vs one core taken
 
 Runs ``stage=nominal`` through its ordinary ``run(cfg)`` in a temporary run directory (no validation, no
 intermediate checkpoints), drops the first ``--warmup`` updates (JIT and allocator warm-up), and prints the
 mean seconds per update of each part: simulator, tracker, observation, policy inference, collector overhead,
 PPO update (GAE + epochs), and the env-steps per second of collection plus updates.
+
+``--contended`` measures twice, as given and then with one busy-spinning process pinned to CPU 0 (another job
+on the machine), and prints the ratio against the floor: contended >= 40 % of quiet (issue 23).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -23,7 +28,11 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
+import dugmr  # noqa: F401 - before torch: it sets OMP_WAIT_POLICY / KMP_BLOCKTIME for torch's OpenMP pool
+
 ROOT = Path(__file__).resolve().parents[1]
+FLOOR = 0.40  # contended / quiet throughput the thread choice must keep (issue 23)
+SPIN = "import os; os.sched_setaffinity(0, {0})\nwhile True: pass"
 PARTS = ("sim", "tracker", "observation", "transforms", "inference", "collector_other", "update")
 
 
@@ -33,12 +42,40 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=2, help="updates left out of the averages (default 2)")
     p.add_argument("--json", type=str, default=None, help="also write the result here")
     p.add_argument("--from-metrics", type=str, default=None, help="summarise an existing run directory instead")
+    p.add_argument("--contended", action="store_true", help="also measure with one core taken (a spinner on CPU 0)")
     p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. observation=ogm stage.num_threads=1")
     args = p.parse_args()
     os.environ.setdefault("WANDB_MODE", "disabled")
     if args.from_metrics:
         summarise_run(Path(args.from_metrics), args.warmup, args.json)
         return
+
+    if not args.contended:
+        measure(args)
+        return
+    quiet = measure(args)
+    spinner = subprocess.Popen([sys.executable, "-c", SPIN])  # one core taken by another process
+    try:
+        time.sleep(1.0)
+        busy = measure(args)
+    finally:
+        spinner.kill()
+        spinner.wait()
+    ratio = busy["env_steps_per_s"] / quiet["env_steps_per_s"]
+    verdict = "ok" if ratio >= FLOOR else "BELOW FLOOR"
+    print(
+        f"\nquiet {quiet['env_steps_per_s']:.0f} env-steps/s ({quiet['threads_used']} threads), contended "
+        f"{busy['env_steps_per_s']:.0f} ({busy['threads_used']} threads): {ratio:.0%} of quiet, floor {FLOOR:.0%}: "
+        f"{verdict}"
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps({"quiet": quiet, "contended": busy, "ratio": ratio}, indent=2))
+    sys.stdout.flush()
+
+
+def measure(args: argparse.Namespace) -> dict:
+    """One measurement: run the nominal stage for ``--updates`` updates and print the split."""
+    import torch
 
     from dugmr.stages.nominal_ppo import run
 
@@ -70,7 +107,8 @@ def main() -> None:
         "observation": str(cfg.observation.name),
         "num_envs": int(cfg.stage.num_envs),
         "frames_per_batch": frames,
-        "num_threads": int(cfg.stage.num_threads),
+        "num_threads": str(cfg.stage.num_threads),
+        "threads_used": torch.get_num_threads(),  # what auto chose (last decision)
         "updates_measured": len(rows),
         "seconds_per_update": mean,
         "env_steps_per_s": frames / per_update,
@@ -82,7 +120,8 @@ def main() -> None:
     }
     print(
         f"\nnominal training throughput: {result['observation']}, {result['num_envs']} envs, "
-        f"{frames} frames per update, {result['num_threads']} threads, mean of {len(rows)} updates"
+        f"{frames} frames per update, num_threads={result['num_threads']} ({result['threads_used']} used), "
+        f"mean of {len(rows)} updates"
     )
     print(f"{'part':<18}{'s/update':>10}{'share':>8}")
     for k in PARTS:
@@ -96,6 +135,7 @@ def main() -> None:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2))
     sys.stdout.flush()
+    return result
 
 
 def summarise_run(run_dir: Path, warmup: int, out: str | None) -> None:

@@ -19,4 +19,4 @@ missed_events: zero             # W of a collision episode without an alarm in t
 fallback: none                  # no feasible candidate: none (eps_on: null) | closest (still feasible: false)
 max_table_rows: 500             # candidate rows in thresholds.json (all of them in thresholds_candidates.csv)
 eval_batch: 1024
-num_threads: 2
+num_threads: auto             # auto (free CPUs; dugmr/threads.py) or an integer >= 1

@@ -8,7 +8,7 @@ defaults:
 
 name: evaluate
 _target_: dugmr.stages.evaluate.run
-num_threads: 2                # torch.set_num_threads
+num_threads: auto             # auto (free CPUs, re-checked between batches; dugmr/threads.py) or an integer >= 1
 progress: true                # a line every progress_every steps
 progress_every: 200
 episodes_file: episodes.jsonl

@@ -5,7 +5,7 @@ _target_: dugmr.stages.nominal_ppo.run
 num_envs: 64                  # environments stepped together in one batched env
 frames_per_batch: 4096        # env-steps per update: num_envs x 64 steps
 total_frames: 2_000_000       # default budget; experiment=quick / paper_cpu change it
-num_threads: 2                # torch.set_num_threads (2 cores)
+num_threads: auto             # torch/numba threads: auto (free CPUs: affinity, cgroup quota, load; dugmr/threads.py) or an integer >= 1
 collector:
   kind: single                # single: Collector over the batched env; multi_sync: MultiSyncCollector
   workers: 2                  # multi_sync only: processes, each with num_envs / workers environments

@@ -19,7 +19,7 @@ max_env_steps_per_batch: 2_000_000  # after this many env steps a batch is used 
 num_envs: 64                          # environments stepped together (all of them, nominal and recovery steps)
 frames_per_batch: 2048                # recovery transitions (decisions) per PPO update
 total_frames: 400_000                 # recovery transitions in all
-num_threads: 2
+num_threads: auto             # auto (free CPUs; dugmr/threads.py) or an integer >= 1
 reward:                               # paper, Eqs. recovery-risk-reward ... recovery-regularization
   alpha: 1.0                          # r_risk = alpha (r_t - r_t+1)
   goal: 8.0                           # final success

@@ -19,5 +19,5 @@ neg_fraction: 0.1
 val_fraction: 0.2               # our choice: share of episodes in the validation split (by episode id)
 split_seed: ${seed}             # seeds the episode split and the negative draws (hashes of id and step)
 env_seed: 100_000               # shard k resets the env with env_seed + k (apart from training seeds 0.. and 10007)
-num_threads: 2
+num_threads: auto             # auto (free CPUs; dugmr/threads.py) or an integer >= 1
 progress: true

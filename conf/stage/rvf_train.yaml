@@ -21,5 +21,5 @@ min_delta: 1.0e-4
 thresholds: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.634, 0.7, 0.8, 0.9]   # recall/FPR logged at these (0.634: the paper's)
 eval_batch: 1024
 in_memory_gb: 4.0               # the training split is loaded into RAM when smaller than this
-num_threads: 2
+num_threads: auto             # auto (free CPUs; dugmr/threads.py) or an integer >= 1
 progress: true

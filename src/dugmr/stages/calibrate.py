@@ -32,6 +32,7 @@ from dugmr.artifacts import load_checkpoint, load_rvf
 from dugmr.risk.dataset import VAL, RVFDataset, atomic_write_json
 from dugmr.risk.metrics import auroc, average_precision, rates_at, roc_curve, warning_times
 from dugmr.stages.rvf_train import predict
+from dugmr.threads import configure
 
 FIELDS = ("eps", "recall", "fpr", "warning_s", "event_recall")
 
@@ -100,7 +101,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir = Path(str(cfg.resume or cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "calibrate.yaml", resolve=True)
-    torch.set_num_threads(int(st.num_threads))
+    configure(st.get("num_threads", "auto"), verbose=True)
 
     # Validation scores of the RVF
     rvf_path = Path(str(st.rvf))

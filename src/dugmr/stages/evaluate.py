@@ -56,6 +56,7 @@ from dugmr.sim.planner import planned_path_length
 from dugmr.sim.robot import command_to_action
 from dugmr.sim.worlds import WorldSpec
 from dugmr.stages.common import resolved, seed_everything
+from dugmr.threads import configure
 
 # Keys a controller may never read: ground truth, and the simulator's exact clearance.
 FORBIDDEN_KEYS = ("truth", "clearance", "reward_terms")
@@ -300,7 +301,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir = Path(str(cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-    torch.set_num_threads(int(st.get("num_threads", 2)))
+    threads = configure(st.get("num_threads", "auto"), verbose=True)
     seed_everything(int(cfg.seed))
 
     req = env_requirements(cls, node, cfg)
@@ -329,6 +330,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     env_steps = 0
     for s_i, eval_seed in enumerate(seeds):
         for j, chunk in enumerate(chunks):
+            threads.recheck()  # between batches: follow the machine's load over a long evaluation
             seed = batch_seed(eval_seed, [t["seed"] for t in chunk] if world_tasks else [int(bm.world_seed)])
             env = make_env(
                 num_envs=len(chunk),

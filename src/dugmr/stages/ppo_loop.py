@@ -47,6 +47,7 @@ from torchrl.objectives import ClipPPOLoss
 from dugmr.artifacts import CHECKPOINT_VERSION, atomic_save, load_checkpoint
 from dugmr.loggers import make_logger
 from dugmr.stages.common import Progress, config_hash, resolved, rng_state, seed_everything, set_rng_state
+from dugmr.threads import configure
 
 OUTCOMES = ("success", "collision", "timeout")
 
@@ -287,7 +288,7 @@ class PPOStage(ABC):
     def prepare(self, cfg: DictConfig, run_dir: Path, work_dir: Path, resuming: bool, seed: int) -> None:
         """Fix the run's settings (call from the stage's ``__init__``): torch threads, global seeds, config hash."""
         self.cfg, self.run_dir, self.work_dir, self.resuming, self.seed = cfg, run_dir, work_dir, resuming, seed
-        torch.set_num_threads(int(cfg.stage.num_threads))
+        self.threads = configure(cfg.stage.get("num_threads", "auto"), verbose=True)
         seed_everything(seed)
         self.chash = config_hash(cfg)
 
@@ -395,6 +396,7 @@ class PPOStage(ABC):
             rows.append({"step": self.updates, **metrics})
             self.plot(rows, final=False)
             progress.update(n, **self.progress_fields(metrics))
+            self.threads.recheck()  # at most every RECHECK_S: follow the machine's load
 
         progress.close()
         if not self.last_eval and st.eval.final:

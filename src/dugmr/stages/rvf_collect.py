@@ -47,6 +47,7 @@ from dugmr.risk.dataset import (
 from dugmr.risk.labels import episode_labels
 from dugmr.stages.common import config_hash, resolved, seed_everything
 from dugmr.stages.nominal_ppo import build_env
+from dugmr.threads import configure
 
 
 def file_sha256(path: str | Path) -> str:
@@ -70,6 +71,7 @@ def load_frozen_policy(cfg: DictConfig, env: Any) -> tuple[torch.nn.Module, str]
 def run(cfg: DictConfig) -> dict[str, Any]:
     # Settings: the run directory, the policy and the sections adopted from its training run
     st = cfg.stage
+    threads = configure(st.get("num_threads", "auto"), verbose=True)
     run_dir = Path(str(cfg.resume or cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     policy = Path(str(st.policy))
@@ -77,7 +79,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         raise FileNotFoundError(f"stage.policy={policy}: no such checkpoint (train one with stage=nominal)")
     cfg, adopted = adopt_policy_config(cfg, policy, st.get("policy_config", "auto"))
     OmegaConf.save(cfg, run_dir / "rvf_collect.yaml", resolve=True)
-    torch.set_num_threads(int(st.num_threads))
     seed_everything(int(cfg.seed))
     root = Path(str(st.dataset))
     root.mkdir(parents=True, exist_ok=True)
@@ -153,6 +154,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     )
     env_steps, episode_steps, wall, cpu = 0, 0, 0.0, 0.0
     for k in todo:
+        threads.recheck()  # between shards: follow the machine's load over a long collection
         t0, c0 = time.perf_counter(), time.process_time()
         n_ep = min(per_shard, n_total - k * per_shard)
         samples, episodes, steps = collect_shard(

@@ -37,6 +37,7 @@ from dugmr.models import LOGIT_KEY, count_parameters, make_rvf
 from dugmr.risk.dataset import TRAIN, VAL, RVFDataset, fingerprint
 from dugmr.risk.metrics import auroc, average_precision, brier, pos_weight_from, rates_at, weighted_bce
 from dugmr.stages.common import config_hash, resolved, rng_state, seed_everything, set_rng_state
+from dugmr.threads import configure
 
 
 def rvf_checkpoint(
@@ -92,7 +93,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir = Path(str(cfg.resume or cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "rvf_train.yaml", resolve=True)
-    torch.set_num_threads(int(st.num_threads))
+    threads = configure(st.get("num_threads", "auto"), verbose=True)
     seed = int(cfg.seed)
     seed_everything(seed)
     data = RVFDataset(str(st.dataset))
@@ -164,6 +165,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     steps = int(st.steps_per_epoch) if st.steps_per_epoch else -(-len(local) // batch)
     t_start = time.perf_counter()
     while not stopped and epoch < int(st.max_epochs):
+        threads.recheck()  # between epochs: follow the machine's load
         epoch += 1
         rvf.train()
         gen = torch.Generator().manual_seed(seed * 1000 + epoch)

@@ -8,17 +8,18 @@ with ``affinity`` the CPUs of ``os.sched_getaffinity(0)``, ``quota`` the cgroup 
 ``cpu.cfs_quota_us / cpu.cfs_period_us``; none when unlimited) and ``busy_others`` the CPU-seconds per second
 that other processes spent on those CPUs (``/proc/stat`` over a short window, less this process's own CPU time).
 Why: torch's OpenMP intra-op pool splits every op over its threads and waits at a barrier for all of them; with a
-core taken by another process, one thread of two waits for a time slice on every op, and a PPO update ran 6x
-slower with 2 threads than with 1 (docs/benchmarks.md, "contended").
+core taken by another process, one thread of two waits for a time slice on every op: a PPO update took 42.6 s
+with 2 threads against 7.4 s with 1 (issue 23; docs/benchmarks.md, "Training on a shared machine").
 
 :class:`ThreadGovernor` applies the decision (torch, numba, and ``OMP_NUM_THREADS``/``MKL_NUM_THREADS`` for
 child processes) and re-decides during long runs from the CPU use since its last check, changing the count only
 when two checks in a row agree (a log line when it does).
 
 Passive waiting: ``dugmr/__init__.py`` sets ``OMP_WAIT_POLICY=PASSIVE`` and ``KMP_BLOCKTIME=0`` (unless set) before
-anything imports torch, so idle OpenMP workers sleep instead of spinning against the other process. They only
-take effect when ``dugmr`` is imported before ``torch``. numba's default ``workqueue`` layer runs dugmr's kernels
-serially (dugmr/_numba.py) and its workers block on a queue.
+anything imports torch, so idle OpenMP workers sleep instead of spinning against the other process (with one
+core taken: update 110.5 s with libgomp's default spin-then-sleep, 13.8 s passive, 2 threads each; same page).
+They only take effect when ``dugmr`` is imported before ``torch`` (``OMP_WAIT_POLICY=ACTIVE`` opts out).
+numba's default ``workqueue`` layer runs dugmr's kernels serially (dugmr/_numba.py); its workers block on a queue.
 
 Outside Linux (no ``sched_getaffinity`` or ``/proc/stat``) ``auto`` is ``os.cpu_count()``: no load measurement.
 """
@@ -170,10 +171,11 @@ class ThreadGovernor:
     ) -> None:
         self.fixed = parse_setting(setting, field)
         self.recheck_s, self.sampler, self.clock, self.verbose = recheck_s, sampler, clock, verbose
-        self.cpus = affinity_cpus() if affinity == "os" else affinity
-        self.quota = cgroup_quota() if quota == "os" else quota
+        self.cpus: set[int] | None = affinity_cpus() if isinstance(affinity, str) else affinity
+        self.quota: float | None = cgroup_quota() if isinstance(quota, str) else quota
         self.ncpu = len(self.cpus) if self.cpus else (os.cpu_count() or 1)
         self.pending: int | None = None
+        self.last: CpuSample | None = None
         self.others = 0.0
         if self.fixed is not None:
             self.threads = self.fixed

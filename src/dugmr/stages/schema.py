@@ -26,6 +26,7 @@ from typing import Any
 from dugmr.benchmark.metrics import NEAR_PED_DISTANCE
 from dugmr.config import ConfigError, check_range, from_dict
 from dugmr.rewards import RecoveryRewardConfig
+from dugmr.threads import parse_setting
 
 # Upper bounds shared by several fields (sanity, not tuning).
 MAX_ENVS = 4096  # environments stepped together (as the simulator's world_pool bound)
@@ -38,6 +39,13 @@ def check_int(name: str, value: int, lo: int, hi: int) -> None:
     """:func:`~dugmr.config.check_range` for an integer field (the bounds print as integers)."""
     if not lo <= value <= hi:
         raise ConfigError(f"{name}={value!r} is outside the allowed range [{lo}, {hi}]")
+
+
+def check_threads(name: str, value: int | str) -> None:
+    """``auto`` or an integer in [1, MAX_THREADS] (:func:`dugmr.threads.parse_setting`)."""
+    n = parse_setting(value, name)
+    if n is not None:
+        check_int(name, n, 1, MAX_THREADS)
 
 
 def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
@@ -198,7 +206,7 @@ class NominalStage:
     num_envs: int = 64
     frames_per_batch: int = 4096
     total_frames: int = 2_000_000
-    num_threads: int = 2
+    num_threads: int | str = "auto"  # auto (dugmr/threads.py) or an integer >= 1
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     ppo: NominalPPOConfig = field(default_factory=NominalPPOConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -208,7 +216,7 @@ class NominalStage:
 
     def validate(self, p: str) -> None:
         _check_batch(p, self.num_envs, self.frames_per_batch, self.total_frames)
-        check_int(f"{p}num_threads", self.num_threads, 1, MAX_THREADS)
+        check_threads(f"{p}num_threads", self.num_threads)
         if self.frames_per_batch % self.num_envs:  # the collector steps every env the same number of times
             raise ConfigError(
                 f"{p}frames_per_batch={self.frames_per_batch} must be a multiple of {p}num_envs={self.num_envs}"
@@ -238,7 +246,7 @@ class RecoveryStage:
     num_envs: int = 64
     frames_per_batch: int = 2048
     total_frames: int = 400_000
-    num_threads: int = 2
+    num_threads: int | str = "auto"  # auto (dugmr/threads.py) or an integer >= 1
     reward: RecoveryRewardConfig = field(default_factory=RecoveryRewardConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     eval: RecoveryEvalConfig = field(default_factory=RecoveryEvalConfig)
@@ -253,7 +261,7 @@ class RecoveryStage:
         check_int(f"{p}seed_offset", self.seed_offset, 0, 2**31 - 1)
         check_int(f"{p}max_env_steps_per_batch", self.max_env_steps_per_batch, 1, MAX_COUNT)
         _check_batch(p, self.num_envs, self.frames_per_batch, self.total_frames)
-        check_int(f"{p}num_threads", self.num_threads, 1, MAX_THREADS)
+        check_threads(f"{p}num_threads", self.num_threads)
         self.reward.validate(prefix=f"{p}reward.")
         self.ppo.validate(f"{p}ppo.")
         self.eval.validate(f"{p}eval.")
@@ -276,7 +284,7 @@ class RVFCollectStage:
     val_fraction: float = 0.2
     split_seed: int = 0  # ${seed}
     env_seed: int = 100_000
-    num_threads: int = 2
+    num_threads: int | str = "auto"  # auto (dugmr/threads.py) or an integer >= 1
     progress: bool = True
 
     def validate(self, p: str) -> None:
@@ -291,7 +299,7 @@ class RVFCollectStage:
         check_range(f"{p}val_fraction", self.val_fraction, 0.0, 1.0, lo_open=True, hi_open=True)
         check_int(f"{p}split_seed", self.split_seed, 0, MAX_SEED)
         check_int(f"{p}env_seed", self.env_seed, 0, MAX_SEED)
-        check_int(f"{p}num_threads", self.num_threads, 1, MAX_THREADS)
+        check_threads(f"{p}num_threads", self.num_threads)
 
 
 @dataclass
@@ -314,7 +322,7 @@ class RVFTrainStage:
     thresholds: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.634, 0.7, 0.8, 0.9)
     eval_batch: int = 1024
     in_memory_gb: float = 4.0
-    num_threads: int = 2
+    num_threads: int | str = "auto"  # auto (dugmr/threads.py) or an integer >= 1
     progress: bool = True
 
     def validate(self, p: str) -> None:
@@ -338,7 +346,7 @@ class RVFTrainStage:
             check_range(f"{p}thresholds[{i}]", t, 0.0, 1.0)
         check_int(f"{p}eval_batch", self.eval_batch, 1, MAX_COUNT)
         check_range(f"{p}in_memory_gb", self.in_memory_gb, 0.0, 1e6)
-        check_int(f"{p}num_threads", self.num_threads, 1, MAX_THREADS)
+        check_threads(f"{p}num_threads", self.num_threads)
 
 
 @dataclass
@@ -356,7 +364,7 @@ class CalibrateStage:
     fallback: str = "none"
     max_table_rows: int = 500
     eval_batch: int = 1024
-    num_threads: int = 2
+    num_threads: int | str = "auto"  # auto (dugmr/threads.py) or an integer >= 1
 
     def validate(self, p: str) -> None:
         check_nonempty(f"{p}rvf", self.rvf)
@@ -371,14 +379,14 @@ class CalibrateStage:
         check_choice(f"{p}fallback", self.fallback, ("none", "closest"))
         check_int(f"{p}max_table_rows", self.max_table_rows, 1, MAX_COUNT)
         check_int(f"{p}eval_batch", self.eval_batch, 1, MAX_COUNT)
-        check_int(f"{p}num_threads", self.num_threads, 1, MAX_THREADS)
+        check_threads(f"{p}num_threads", self.num_threads)
 
 
 @dataclass
 class EvaluateStage:
     name: str = "evaluate"
     _target_: str = "dugmr.stages.evaluate.run"
-    num_threads: int = 2
+    num_threads: int | str = "auto"  # auto (dugmr/threads.py) or an integer >= 1
     progress: bool = True
     progress_every: int = 200
     episodes_file: str = "episodes.jsonl"
@@ -388,7 +396,7 @@ class EvaluateStage:
     trajectory_stride: int = 5
 
     def validate(self, p: str) -> None:
-        check_int(f"{p}num_threads", self.num_threads, 1, MAX_THREADS)
+        check_threads(f"{p}num_threads", self.num_threads)
         check_int(f"{p}progress_every", self.progress_every, 1, MAX_COUNT)
         check_nonempty(f"{p}episodes_file", self.episodes_file)
         check_nonempty(f"{p}summary_file", self.summary_file)

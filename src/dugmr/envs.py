@@ -94,3 +94,34 @@ def observation_transforms(
         transforms.append(make_tracker(env_cfg, tracker_config))
     transforms.append(cls(ocfg, env_cfg))
     return transforms
+
+
+def _stateful_parts(env: EnvBase) -> list[tuple[str, Any]]:
+    """(name, object) of every part of ``env`` with a ``get_state``/``set_state`` pair: the simulator, then
+    its transforms in order (the tracker, stateful observations)."""
+    base = getattr(env, "base_env", env)
+    parts: list[tuple[str, Any]] = [("sim", base)] if hasattr(base, "get_state") else []
+    transform = getattr(env, "transform", None)
+    for i, t in enumerate(getattr(transform, "transforms", [transform] if transform is not None else [])):
+        if hasattr(t, "get_state"):
+            parts.append((f"{i}:{type(t).__name__}", t))
+    return parts
+
+
+def env_state(env: EnvBase) -> dict[str, Any]:
+    """The mid-episode state of a :func:`make_env` env (simulator, its generator, the tracker, stateful
+    observation transforms), copied; :func:`set_env_state` restores it into an env built the same way.
+    The TorchRL counters (``RewardSum``, ``StepCounter``) live in the tensordict the collector carries."""
+    return {name: part.get_state() for name, part in _stateful_parts(env)}
+
+
+def set_env_state(env: EnvBase, state: dict[str, Any]) -> None:
+    """Restore :func:`env_state` into ``env``; raises when its parts differ from those of the saved env."""
+    parts = _stateful_parts(env)
+    if sorted(name for name, _ in parts) != sorted(state):
+        raise ValueError(
+            f"saved env state has parts {sorted(state)} but this env has {sorted(n for n, _ in parts)}: "
+            "it was built with another observation or tracker"
+        )
+    for name, part in parts:
+        part.set_state(state[name])

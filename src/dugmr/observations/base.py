@@ -11,7 +11,9 @@ networks cast to float32 on input. Transforms read only sensor keys (``scan``, `
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -38,6 +40,8 @@ class ObservationTransform(Transform):
     low: float = 0.0
     needs_tracks: bool = False
     out_key: tuple[str, str] = ("observation", "grid")
+    #: the attributes that carry state from one step to the next (a stateful transform lists its own)
+    state_attrs: tuple[str, ...] = ()
 
     def __init__(self, cfg: ObservationConfig | None = None, env_cfg: EnvConfig | None = None) -> None:
         cfg = cfg or ObservationConfig(name=self.name)
@@ -66,6 +70,14 @@ class ObservationTransform(Transform):
         step continues them). Stateless transforms compute as at a step.
         """
         return self.compute(td)
+
+    def get_state(self) -> dict[str, Any]:
+        """Copies of the per-environment state attributes (:attr:`state_attrs`; checkpointing mid-episode)."""
+        return {k: copy.deepcopy(getattr(self, k)) for k in self.state_attrs}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        for k in self.state_attrs:
+            setattr(self, k, copy.deepcopy(state[k]))
 
     # --- helpers ------------------------------------------------------------------------------------
 

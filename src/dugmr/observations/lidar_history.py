@@ -23,6 +23,7 @@ class LidarHistory(ObservationTransform):
 
     name = "lidar_history"
     out_key = ("observation", "history")
+    state_attrs = ("_buffer",)
 
     def __init__(self, *args, **kwargs) -> None:  # noqa: D107
         super().__init__(*args, **kwargs)

@@ -8,6 +8,7 @@ TorchRL, for deployment on a live scan or for scripts.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping
 from typing import Any
 
@@ -61,6 +62,14 @@ class TrackerCore:
         # The numpy views must alias this object's own state tensors: a copy (deepcopy, pickling) rebuilds
         # them from its copied state on its first step, instead of writing into arrays no tensor sees.
         return {**self.__dict__, "_arrays": None}
+
+    def get_state(self) -> dict[str, Any]:
+        """A copy of the tracks and the last scan's clusters (checkpointing; :meth:`set_state` restores)."""
+        return copy.deepcopy({"state": self._state, "clusters": self._raw_clusters})
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.state = copy.deepcopy(state["state"])  # the setter drops the numba views of the old state
+        self._raw_clusters = copy.deepcopy(state["clusters"])
 
     @property
     def last_clusters(self) -> dict[str, torch.Tensor] | None:
@@ -229,6 +238,13 @@ class Tracker(Transform):
         if out is None:
             out = self.core.step(scan, next_tensordict.get(self.odom_key))
         return self._write(next_tensordict, out)
+
+    def get_state(self) -> dict[str, Any]:
+        """The tracker's state, copied (checkpointing mid-episode; see ``dugmr.envs.env_state``)."""
+        return self.core.get_state()
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.core.set_state(state)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Standalone use: one tracking step on ``tensordict`` (e.g. a live scan), outputs written into it."""

@@ -444,6 +444,27 @@ class NavEnv(EnvBase):
 
     # --- helpers ------------------------------------------------------------------------------------
 
+    def get_state(self) -> dict[str, Any]:
+        """Everything a step depends on, copied: the simulator state, the cached observation, the procedural
+        world pool and the generator (a checkpoint taken mid-episode; :meth:`set_state` restores it)."""
+        return {
+            "state": {k: v.clone() for k, v in self._state.items()},
+            "obs": {k: v.clone() for k, v in self._obs.items()},
+            "pool": {k: v.clone() for k, v in self._pool.items()},
+            "rng": self._rng.get_state(),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`get_state` returned (same config and batch size): the next step continues the
+        episodes exactly where they were."""
+        b = next(iter(state["state"].values())).shape[0] if state["state"] else self.num_envs
+        if b != self.num_envs:
+            raise ValueError(f"env state of {b} environments cannot be loaded into a NavEnv of {self.num_envs}")
+        self._state = {k: v.clone().to(self.device) for k, v in state["state"].items()}
+        self._obs = {k: v.clone().to(self.device) for k, v in state["obs"].items()}
+        self._pool = {k: v.clone().to(self.device) for k, v in state["pool"].items()}
+        self._rng.set_state(state["rng"])
+
     def world_state(self) -> dict[str, torch.Tensor]:
         """The simulator's full state (ground truth: geometry, pedestrians, plan). Metrics, tests, render."""
         return self._state

@@ -24,6 +24,8 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from dugmr.rundir import RunExists, clean_stale_tmp, holds_run, lock_run_dir, move_aside, release_run_dir
+
 # --- run directory, config, hash ----------------------------------------------------------------------
 
 
@@ -57,23 +59,58 @@ def _cli_overrides() -> list[str]:
         return []
 
 
-def prepare_run(cfg: DictConfig) -> tuple[DictConfig, Path, bool]:
-    """(config, run directory, resuming) for a stage; writes ``config.yaml`` on a fresh start.
+def prepare_run(cfg: DictConfig, final: str = "nominal.pt") -> tuple[DictConfig, Path, bool]:
+    """(config, run directory, resuming) for a stage; takes the run directory's lock and writes nothing else.
 
-    With ``resume=<run_dir>`` the run continues with the config saved there. Command-line overrides of
-    ``stage.*`` still apply (e.g. a larger ``stage.total_frames`` to extend a run); an ``observation=``
-    override that disagrees with the saved run is an error naming both.
+    The caller writes ``config.yaml`` with :func:`write_run_config` once its own checks have passed (the env
+    and the networks are built), so a failed command leaves an existing run as it was.
+
+    * ``run_dir=R`` (no ``resume``): a fresh run. If R already holds one (``config.yaml``, ``checkpoints/``,
+      ``metrics.jsonl`` or ``final``) it is refused, unless ``+overwrite=true``, which moves the old run
+      to ``R.old-<UTC time>`` first.
+    * ``resume=R``: continue with the config saved in R. Command-line overrides of ``stage.*`` still apply
+      (e.g. a larger ``stage.total_frames`` to extend a run) and are saved only when the stage writes the
+      config; an ``observation=`` override that disagrees with the saved run is an error naming both.
+    * ``resume=auto`` with ``run_dir=R``: continue R if it holds a saved config, else a fresh run (a
+      finished run is skipped by the stage: ``PPOStage.run``).
+
+    Stale temporary files of an interrupted atomic write are removed once the lock is held.
     """
     resume = cfg.get("resume")
-    if not resume:
-        run_dir = Path(str(cfg.run_dir))
-        run_dir.mkdir(parents=True, exist_ok=True)
-        OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-        return cfg, run_dir, False
-    run_dir = Path(str(resume))
+    auto = str(resume) == "auto"
+    target = Path(str(cfg.run_dir if (auto or not resume) else resume))
+    lock_run_dir(target)
+    try:
+        clean_stale_tmp(target)
+        if auto:
+            resume = str(target) if (target / "config.yaml").is_file() else None
+        if not resume:
+            cfg = cfg.copy()
+            OmegaConf.set_struct(cfg, False)
+            cfg.resume = None
+            found = holds_run(target, final)
+            if found:
+                if not bool(cfg.get("overwrite", False)):
+                    raise RunExists(
+                        f"run_dir={target} already holds a run ({', '.join(found)}); continue it with "
+                        f"resume={target} (or resume=auto), or start over with +overwrite=true (the old run "
+                        f"is moved to {target.name}.old-<time>)"
+                    )
+                old = move_aside(target)
+                print(f"overwrite: the old run in {target} moved to {old}", flush=True)
+            cfg.run_dir = str(target)
+            return cfg, target, False
+        return _resumed_config(cfg, target), target, True
+    except BaseException:
+        release_run_dir(target)
+        raise
+
+
+def _resumed_config(cfg: DictConfig, run_dir: Path) -> DictConfig:
+    """The config saved in ``run_dir`` with the command line's ``stage.*`` overrides (not written here)."""
     saved_file = run_dir / "config.yaml"
     if not saved_file.is_file():
-        raise FileNotFoundError(f"resume={resume}: no config.yaml there (is it a run directory?)")
+        raise FileNotFoundError(f"resume={run_dir}: no config.yaml there (is it a run directory?)")
     saved = OmegaConf.load(saved_file)
     assert isinstance(saved, DictConfig)
     overrides = _cli_overrides()
@@ -81,7 +118,7 @@ def prepare_run(cfg: DictConfig) -> tuple[DictConfig, Path, bool]:
         asked, had = str(cfg.observation.name), str(saved.observation.name)
         if asked != had:
             raise ValueError(
-                f"resume={resume}: the run was trained with observation '{had}' but observation '{asked}' "
+                f"resume={run_dir}: the run was trained with observation '{had}' but observation '{asked}' "
                 "was requested; drop the observation override or start a new run"
             )
     for o in overrides:
@@ -91,8 +128,16 @@ def prepare_run(cfg: DictConfig) -> tuple[DictConfig, Path, bool]:
             OmegaConf.update(saved, key, OmegaConf.create({"v": _yaml_value(value)}).v, force_add=True)
     saved.run_dir = str(run_dir)
     saved.resume = str(run_dir)
-    OmegaConf.save(saved, saved_file, resolve=True)
-    return saved, run_dir, True
+    return saved
+
+
+def write_run_config(cfg: DictConfig, run_dir: Path) -> Path:
+    """Write ``run_dir/config.yaml`` atomically (after the stage's checks passed: see :func:`prepare_run`)."""
+    path = Path(run_dir) / "config.yaml"
+    tmp = path.with_name(f".config.yaml.{os.getpid()}.tmp")
+    OmegaConf.save(cfg, tmp, resolve=True)
+    os.replace(tmp, path)
+    return path
 
 
 def _yaml_value(text: str) -> Any:

@@ -32,9 +32,10 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase, ExcludeTransform, RewardSum, StepCounter
 from torchrl.objectives.value import GAE
 
-from dugmr.envs import make_env
+from dugmr.envs import env_state, make_env, set_env_state
+from dugmr.rundir import release_run_dir
 from dugmr.models import count_parameters, make_actor, make_critic
-from dugmr.stages.common import Timers, evaluate, instrument_env, plot_curves, prepare_run
+from dugmr.stages.common import Timers, evaluate, instrument_env, plot_curves, prepare_run, write_run_config
 from dugmr.stages.ppo_loop import OUTCOMES, PPOStage, policy_checkpoint
 
 
@@ -105,12 +106,18 @@ class NominalPPO(PPOStage):
     window_keys = (*OUTCOMES, "return", "length")
 
     def __init__(self, cfg: DictConfig) -> None:
-        cfg, run_dir, resuming = prepare_run(cfg)
-        self.prepare(cfg, run_dir, run_dir, resuming, int(cfg.seed))
-        st = cfg.stage
-        self.num_envs, self.fpb = int(st.num_envs), int(st.frames_per_batch)
-        if self.fpb % self.num_envs:
-            raise ValueError(f"stage.frames_per_batch={self.fpb} must be a multiple of stage.num_envs={self.num_envs}")
+        cfg, run_dir, resuming = prepare_run(cfg, final=f"{self.name}.pt")
+        try:
+            self.prepare(cfg, run_dir, run_dir, resuming, int(cfg.seed))
+            st = cfg.stage
+            self.num_envs, self.fpb = int(st.num_envs), int(st.frames_per_batch)
+            if self.fpb % self.num_envs:
+                raise ValueError(
+                    f"stage.frames_per_batch={self.fpb} must be a multiple of stage.num_envs={self.num_envs}"
+                )
+        except BaseException:
+            release_run_dir(run_dir)
+            raise
 
     def setup(self) -> None:
         # training env and the fixed validation set; actor and critic are independent instances
@@ -154,6 +161,28 @@ class NominalPPO(PPOStage):
             )
         else:
             raise ValueError(f"stage.collector.kind={st.collector.kind!r}; expected 'single' or 'multi_sync'")
+
+    def write_config(self) -> None:
+        write_run_config(self.cfg, self.run_dir)
+
+    def collector_state(self) -> dict[str, Any] | None:
+        # the single collector's env is this process's: its state and the carried tensordict (the next root
+        # observation, episode return and step counters) are the collection's position; the multi_sync
+        # workers' envs live in other processes and are not saved (a resume starts new episodes there)
+        if self.cfg.stage.collector.kind != "single":
+            return None
+        out: dict[str, Any] = {"env": env_state(self.env), "carrier": self.collector._carrier.clone()}
+        if getattr(self.collector, "track_traj_ids", False):
+            out["traj_pool"] = self.collector._traj_pool.state_dict()
+        return out
+
+    def load_collector_state(self, state: Any) -> None:
+        if self.cfg.stage.collector.kind != "single":
+            return
+        set_env_state(self.env, state["env"])
+        self.collector._carrier = state["carrier"].clone()
+        if "traj_pool" in state:
+            self.collector._traj_pool.load_state_dict(state["traj_pool"])
 
     def banner(self) -> str:
         return (

@@ -46,6 +46,7 @@ from torchrl.objectives import ClipPPOLoss
 
 from dugmr.artifacts import CHECKPOINT_VERSION, atomic_save, load_checkpoint
 from dugmr.loggers import make_logger
+from dugmr.rundir import clean_stale_tmp, lock_run_dir, release_run_dir
 from dugmr.stages.common import Progress, config_hash, resolved, rng_state, seed_everything, set_rng_state
 
 OUTCOMES = ("success", "collision", "timeout")
@@ -251,6 +252,21 @@ class PPOStage(ABC):
         """Restore what :meth:`extra_state` saved when resuming."""
         return None
 
+    def collector_state(self) -> dict[str, Any] | None:
+        """The collection's position at an update boundary (env, tracker and transform state, the collector's
+        carried tensordict), so that a resume continues the episodes exactly; None: not restorable (a resume
+        then starts new episodes)."""
+        return None
+
+    def load_collector_state(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`collector_state` into the collector :meth:`make_collector` just built."""
+        return None
+
+    def write_config(self) -> None:
+        """Write the run's config once setup has succeeded (``stages/common.write_run_config``); a stage that
+        writes its config elsewhere leaves this empty."""
+        return None
+
     def rng_env(self) -> EnvBase | None:
         """The env whose generator the checkpoint's RNG state includes."""
         return self.env
@@ -287,6 +303,8 @@ class PPOStage(ABC):
     def prepare(self, cfg: DictConfig, run_dir: Path, work_dir: Path, resuming: bool, seed: int) -> None:
         """Fix the run's settings (call from the stage's ``__init__``): torch threads, global seeds, config hash."""
         self.cfg, self.run_dir, self.work_dir, self.resuming, self.seed = cfg, run_dir, work_dir, resuming, seed
+        lock_run_dir(run_dir)  # re-entrant: prepare_run may hold it already; released at the end of run()
+        clean_stale_tmp(work_dir, depth=3)
         torch.set_num_threads(int(cfg.stage.num_threads))
         seed_everything(seed)
         self.chash = config_hash(cfg)
@@ -302,7 +320,10 @@ class PPOStage(ABC):
         return self.work_dir / "checkpoints" / "latest.pt"
 
     def resume(self) -> None:
-        """Networks, optimizer, counters, window and RNG from ``checkpoints/latest.pt`` when resuming."""
+        """Networks, optimizer, counters and window from ``checkpoints/latest.pt`` when resuming; the RNG
+        streams and the collection's position are restored by :meth:`restore_collection`, once the collector
+        exists (building it resets the env and would consume them)."""
+        self._ckpt: dict[str, Any] | None = None
         if not (self.resuming and self.latest.is_file()):
             return
         ckpt = load_checkpoint(self.latest, observation=str(self.cfg.observation.name), config_hash=self.chash)
@@ -313,10 +334,47 @@ class PPOStage(ABC):
         self.wall_before = float(ckpt["wall_time"])
         for k, v in ckpt.get("window", {}).items():
             self.window[k].extend(v)
+        self.last_eval = dict(ckpt.get("last_eval", {}))
         self.load_extra_state(ckpt)
+        self._ckpt = ckpt
+
+    def restore_collection(self) -> None:
+        """After :meth:`make_collector` on a resume: the collection's position, the RNG streams (global,
+        env, minibatch shuffling), so the run continues as if it had not stopped."""
+        ckpt = self._ckpt
+        self.generator = torch.Generator().manual_seed(self.seed + self.updates)
+        if ckpt is None:
+            return
+        if ckpt.get("collector") is not None:
+            self.load_collector_state(ckpt["collector"])
         set_rng_state(ckpt["rng"], self.rng_env())
+        if "shuffle" in ckpt:
+            self.generator.set_state(ckpt["shuffle"])
+        self._ckpt = None
+
+    def finished_result(self) -> dict[str, Any] | None:
+        """The result of a finished run (its final artifact exists and its checkpoint reached the budget)."""
+        final = self.run_dir / f"{self.name}.pt"
+        if not (self.resuming and self.frames >= self.total and final.is_file()):
+            return None
+        ckpt = load_checkpoint(final)
+        return {
+            "run_dir": str(self.run_dir),
+            "frames": int(ckpt["frames"]),
+            "updates": int(ckpt["updates"]),
+            "config_hash": self.chash,
+            "skipped": True,
+            **ckpt.get("eval", {}),
+        }
 
     def run(self) -> dict[str, Any]:
+        """The whole stage (see the module docstring); holds the run directory's lock until it returns."""
+        try:
+            return self._run()
+        finally:
+            release_run_dir(self.run_dir)
+
+    def _run(self) -> dict[str, Any]:
         st = self.cfg.stage
         ppo = st.ppo
         self.total = int(st.total_frames)
@@ -326,17 +384,23 @@ class PPOStage(ABC):
 
         self.frames, self.updates, self.wall_before = 0, 0, 0.0
         self.window: dict[str, deque] = {k: deque(maxlen=int(st.log.window)) for k in self.window_keys}
+        self.last_eval: dict[str, float] = {}
         self.resume()
+        done_before = self.finished_result()
+        if done_before is not None:
+            print(f"{self.name}: {self.run_dir} is finished ({done_before['frames']:,} frames); skipped", flush=True)
+            self.close()
+            return done_before
+        self.make_collector(max(0, self.total - self.frames))
+        self.restore_collection()
+        self.write_config()  # only now: a command that failed above has changed nothing in the run directory
         logger = make_logger(self.cfg.logger, self.work_dir, resolved(self.cfg))
         if hasattr(logger, "truncate"):
             logger.truncate(self.updates)  # rows written after the checkpoint are replayed, not duplicated
-        self.make_collector(max(0, self.total - self.frames))
         print(self.banner(), flush=True)
         first = self.before_training()
         progress = Progress(self.total, initial=self.frames, enabled=bool(st.progress))
         rows: list[dict[str, Any]] = list(getattr(logger, "rows", []))
-        self.last_eval: dict[str, float] = {}
-        self.generator = torch.Generator().manual_seed(self.seed + self.updates)
         t_start = time.perf_counter()
 
         batches = self.collect()
@@ -379,6 +443,10 @@ class PPOStage(ABC):
             wall = self.wall_before + time.perf_counter() - t_start
             metrics["time/wall"] = wall
 
+            # the row first, then the checkpoint: a kill between them replays this update (truncate drops its
+            # row); the other order would lose the row of a checkpointed update
+            logger.log(metrics, step=self.updates)
+            rows.append({"step": self.updates, **metrics})
             if self.updates % int(st.checkpoint.every) == 0 or done:
                 atomic_save(
                     self.checkpoint(
@@ -387,12 +455,13 @@ class PPOStage(ABC):
                         updates=self.updates,
                         wall_time=wall,
                         rng=rng_state(self.rng_env()),
+                        shuffle=self.generator.get_state(),
                         window={k: list(v) for k, v in self.window.items()},
+                        last_eval=self.last_eval,
+                        collector=None if done else self.collector_state(),
                     ),
                     self.latest,
                 )
-            logger.log(metrics, step=self.updates)
-            rows.append({"step": self.updates, **metrics})
             self.plot(rows, final=False)
             progress.update(n, **self.progress_fields(metrics))
 

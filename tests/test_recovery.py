@@ -251,3 +251,42 @@ def test_collector_returns_a_short_batch_or_fails_when_the_rvf_never_triggers(ru
     with pytest.raises(RuntimeError, match="rarely reaches eps_on"):
         never.collect(10, max_env_steps=40)
     env.close()
+
+
+def test_an_interrupted_recovery_run_resumes_to_the_uninterrupted_rows(tmp_path, monkeypatch):
+    """The switch's state (mode, scores, open decisions) and the env's are in the checkpoint: a resumed run
+    logs the same rows as an uninterrupted one (time/* aside)."""
+    from dugmr.stages import recovery_ppo
+
+    dirs = []
+    for name in ("whole", "part"):
+        d = tmp_path / name
+        d.mkdir()
+        make_nominal_checkpoint(d)
+        make_rvf_artifacts(d, logit_bias=0.0, eps_on=0.5, eps_return=0.25)
+        dirs.append(d)
+    args = [*STAGE, "stage.total_frames=96", "stage.eval.every=2", "stage.eval.max_steps=10"]
+    recovery_ppo.run(compose_cfg(dirs[0], *args))
+    real = recovery_ppo.RecoveryPPO.plot
+    calls = {"n": 0}
+
+    def stop_after_second(self, rows, final):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(self, rows, final)
+
+    monkeypatch.setattr(recovery_ppo.RecoveryPPO, "plot", stop_after_second)
+    with pytest.raises(KeyboardInterrupt):
+        recovery_ppo.run(compose_cfg(dirs[1], *args))
+    monkeypatch.setattr(recovery_ppo.RecoveryPPO, "plot", real)
+    recovery_ppo.run(compose_cfg(dirs[1], *args))
+
+    def rows(d):
+        lines = (d / "recovery" / "metrics.jsonl").read_text().splitlines()
+        return [{k: v for k, v in json.loads(x).items() if not k.startswith("time/")} for x in lines]
+
+    a, b = rows(dirs[0]), rows(dirs[1])
+    assert [r["updates"] for r in b] == [1, 2, 3]
+    for ra, rb in zip(a, b, strict=True):
+        assert ra == rb, {k: (ra.get(k), rb.get(k)) for k in ra if ra.get(k) != rb.get(k)}

@@ -206,7 +206,11 @@ def test_the_lock_refuses_a_stage_in_another_process(tmp_path):
 
 def test_stale_temporary_files_are_cleaned_when_a_run_is_opened(tmp_path):
     (tmp_path / "checkpoints").mkdir()
-    stale = [tmp_path / "checkpoints" / ".latest.pt.123.tmp", tmp_path / "metrics.jsonl.tmp", tmp_path / ".curve.tmp.png"]
+    stale = [
+        tmp_path / "checkpoints" / ".latest.pt.123.tmp",
+        tmp_path / "metrics.jsonl.tmp",
+        tmp_path / ".curve.tmp.png",
+    ]
     keep = [tmp_path / "checkpoints" / "latest.pt", tmp_path / "notes.txt"]
     for p in stale + keep:
         p.write_text("x")

@@ -287,3 +287,14 @@ def test_cli_chain_collect_train_calibrate(policy, tmp_path):
         assert out["eps_return"] == pytest.approx(0.5 * out["eps_on"])
     else:
         assert out["eps_on"] is None and out["closest"]
+
+
+def test_extending_a_collection_recollects_its_partial_last_shard(policy, tmp_path):
+    # 3 episodes in shards of 2 (shard 1 holds only episode 2), then 6: shard 1 must grow to episodes 2 and 3
+    args = [a for a in COLLECT if not a.startswith(("stage.episodes=", "stage.episodes_per_shard="))]
+    args += ["stage.episodes_per_shard=2", "stage.num_envs=2", f"stage.policy={policy}"]
+    assert rvf_collect.run(compose_cfg(tmp_path, *args, "stage.episodes=3"))["episodes"] == 3
+    assert rvf_collect.run(compose_cfg(tmp_path, *args, "stage.episodes=6"))["episodes"] == 6
+    ds = RVFDataset(tmp_path / "dataset")
+    assert torch.equal(ds.episodes["id"], torch.arange(6))  # 0..5, each once
+    assert set(torch.unique(ds.columns["episode"]).tolist()) <= set(range(6))

@@ -52,10 +52,11 @@ from dugmr.benchmark.trajectories import TrajectoryRecorder
 from dugmr.control.base import PolicyController
 from dugmr.control.factory import make_controller
 from dugmr.envs import make_env
+from dugmr.rundir import RunExists, lock_run_dir, release_run_dir
 from dugmr.sim.planner import planned_path_length
 from dugmr.sim.robot import command_to_action
 from dugmr.sim.worlds import WorldSpec
-from dugmr.stages.common import resolved, seed_everything
+from dugmr.stages.common import resolved, seed_everything, write_run_config
 
 # Keys a controller may never read: ground truth, and the simulator's exact clearance.
 FORBIDDEN_KEYS = ("truth", "clearance", "reward_terms")
@@ -286,7 +287,33 @@ def run_batch(
     return metrics.records(tasks)
 
 
+def refuse_training_run(run_dir: Path) -> None:
+    """Raise when ``run_dir`` holds another stage's run (its ``config.yaml`` is not an evaluation's): the
+    evaluation would replace that run's config. A previous evaluation there is replaced."""
+    saved = run_dir / "config.yaml"
+    if not saved.is_file():
+        return
+    stage = (OmegaConf.load(saved).get("stage") or {}).get("name")
+    if stage != "evaluate":
+        raise RunExists(
+            f"run_dir={run_dir} holds a stage={stage} run (its config.yaml); an evaluation writes into its own "
+            "run directory: pass another run_dir (the policy is read from controller.policy)"
+        )
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
+    """Evaluate the controller on the benchmark (see the module docstring); holds ``run_dir``'s lock."""
+    run_dir = Path(str(cfg.run_dir))
+    refuse_training_run(run_dir)
+    lock_run_dir(run_dir)
+    try:
+        refuse_training_run(run_dir)  # again under the lock: a training run may have started meanwhile
+        return _run(cfg, run_dir)
+    finally:
+        release_run_dir(run_dir)
+
+
+def _run(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     st, bm, node = cfg.stage, cfg.get("benchmark"), cfg.get("controller")
     if bm is None:
         raise ValueError("stage=evaluate needs benchmark=<name> (conf/benchmark/: clinical, procedural)")
@@ -297,9 +324,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     size = bm.get("batch_size")
     if not world_tasks and size is not None and int(size) < len(tasks):
         raise ValueError("benchmark=procedural runs its episodes in one batch (batch_size: null)")
-    run_dir = Path(str(cfg.run_dir))
-    run_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     torch.set_num_threads(int(st.get("num_threads", 2)))
     seed_everything(int(cfg.seed))
 
@@ -364,6 +388,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             env.close()
     wall = time.perf_counter() - t0
 
+    write_run_config(cfg, run_dir)  # after the episodes ran: a failed evaluation leaves the directory as it was
     with open(run_dir / str(st.episodes_file), "w") as f:
         for r in records:
             f.write(json.dumps(r) + "\n")

@@ -33,8 +33,8 @@ from torchrl.envs import EnvBase, ExcludeTransform, RewardSum, StepCounter
 from torchrl.objectives.value import GAE
 
 from dugmr.envs import env_state, make_env, set_env_state
-from dugmr.rundir import release_run_dir
 from dugmr.models import count_parameters, make_actor, make_critic
+from dugmr.rundir import release_run_dir
 from dugmr.stages.common import Timers, evaluate, instrument_env, plot_curves, prepare_run, write_run_config
 from dugmr.stages.ppo_loop import OUTCOMES, PPOStage, policy_checkpoint
 

@@ -126,8 +126,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             continue
         node = pl.stages[name]
         sub = stage_config(cfg, node, run_dir)
-        if name == "nominal" and (run_dir / "checkpoints" / "latest.pt").is_file():
-            sub.resume = str(run_dir)  # an interrupted nominal run continues from its checkpoint
+        if name == "nominal":
+            sub.resume = "auto"  # an interrupted nominal run continues (its checkpoint, or its saved config)
         print(f"pipeline: {name} ({node._target_})", flush=True)
         out = get_method(str(node._target_))(sub)
         results[name] = {k: v for k, v in (out or {}).items() if isinstance(v, (int, float, str, bool)) or v is None}

@@ -458,7 +458,7 @@ class PPOStage(ABC):
                         shuffle=self.generator.get_state(),
                         window={k: list(v) for k, v in self.window.items()},
                         last_eval=self.last_eval,
-                        collector=None if done else self.collector_state(),
+                        collector=self.collector_state(),
                     ),
                     self.latest,
                 )

@@ -20,6 +20,7 @@ recovery transitions (decisions), the only ones that enter the buffer. Writes to
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from dugmr.artifacts import adopt_policy_config, load_policy, load_rvf, load_thresholds
 from dugmr.config import from_dict
 from dugmr.control.switching import SwitchingController
+from dugmr.envs import env_state, set_env_state
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.recovery import RecoveryCollector, semi_mdp_advantage
 from dugmr.rewards import RECOVERY_TERMS, RecoveryRewardConfig
@@ -126,6 +128,27 @@ class RecoveryPPO(PPOStage):
             self.reward_cfg,
             log_prob_key=lp_key,
         )
+
+    def collector_state(self) -> dict[str, Any] | None:
+        # the env (simulator, tracker, transforms) and the collector's switch state: the carried tensordict,
+        # the mode and score of each env and the open recovery decisions of the assembler
+        c = self.collector
+        if c.td is None:
+            return None
+        return {
+            "env": env_state(self.env),
+            "td": c.td.clone(),
+            "switch": copy.deepcopy({k: getattr(c, k) for k in ("root_score", "mode", "prev_action", "t")}),
+            "assembler": copy.deepcopy(c.assembler),
+        }
+
+    def load_collector_state(self, state: Any) -> None:
+        c = self.collector
+        set_env_state(self.env, state["env"])
+        c.td = state["td"].clone()
+        for k, v in copy.deepcopy(state["switch"]).items():
+            setattr(c, k, v)
+        c.assembler = copy.deepcopy(state["assembler"])
 
     def banner(self) -> str:
         return (

@@ -45,6 +45,7 @@ from dugmr.risk.dataset import (
     write_shard,
 )
 from dugmr.risk.labels import episode_labels
+from dugmr.rundir import lock_run_dir, release_run_dir
 from dugmr.stages.common import config_hash, resolved, seed_everything
 from dugmr.stages.nominal_ppo import build_env
 
@@ -68,10 +69,18 @@ def load_frozen_policy(cfg: DictConfig, env: Any) -> tuple[torch.nn.Module, str]
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
+    """Collect (or extend, or finish) the dataset; holds the run directory's lock (``dugmr.rundir``)."""
+    run_dir = Path(str(cfg.resume or cfg.run_dir))
+    lock_run_dir(run_dir)
+    try:
+        return _collect(cfg, run_dir)
+    finally:
+        release_run_dir(run_dir)
+
+
+def _collect(cfg: DictConfig, run_dir: Path) -> dict[str, Any]:
     # Settings: the run directory, the policy and the sections adopted from its training run
     st = cfg.stage
-    run_dir = Path(str(cfg.resume or cfg.run_dir))
-    run_dir.mkdir(parents=True, exist_ok=True)
     policy = Path(str(st.policy))
     if not policy.is_file():
         raise FileNotFoundError(f"stage.policy={policy}: no such checkpoint (train one with stage=nominal)")
@@ -132,7 +141,13 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     manifest = reconcile(root, manifest)
     atomic_write_json(manifest, root / MANIFEST)
     n_shards = -(-n_total // per_shard)
-    todo = [k for k in range(n_shards) if shard_name(k) not in manifest["shards"]]
+    # a shard is done when it holds all the episodes this total asks of it: the partial last shard of a
+    # smaller collection is recollected whole when the collection is extended
+    todo = [
+        k
+        for k in range(n_shards)
+        if manifest["shards"].get(shard_name(k), {}).get("episodes", 0) < min(per_shard, n_total - k * per_shard)
+    ]
     done_eps = sum(min(per_shard, n_total - k * per_shard) for k in range(n_shards) if k not in todo)
     print(
         f"rvf_collect: observation={cfg.observation.name} policy={policy} (frames {ckpt.get('frames')}), "

@@ -104,6 +104,20 @@ def test_stage_defaults_compose_and_other_stages_unchanged(tmp_path):
         assert "controller" not in c and "benchmark" not in c
 
 
+def test_evaluation_into_a_training_run_directory_is_refused(tmp_path):
+    from omegaconf import OmegaConf
+
+    from dugmr.rundir import RunExists
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        trained = compose(config_name="config", overrides=["stage=nominal", f"run_dir={tmp_path}"])
+    OmegaConf.save(trained, tmp_path / "config.yaml")
+    before = (tmp_path / "config.yaml").read_text()
+    with pytest.raises(RunExists, match="stage=nominal run"):
+        evaluate.run(compose_cfg(tmp_path, "benchmark.tasks_per_density=1", "benchmark.max_steps=2"))
+    assert (tmp_path / "config.yaml").read_text() == before and not (tmp_path / "episodes.jsonl").exists()
+
+
 # --- determinism ------------------------------------------------------------------------------------
 
 

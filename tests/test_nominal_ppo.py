@@ -366,18 +366,18 @@ def test_multirun_names_each_run_by_its_overrides(tmp_path, launcher):
 
 @pytest.mark.slow
 def test_resume_after_kill_minus_nine(tmp_path):
-    """A real SIGKILL between checkpoints; the resumed run ends at the planned frame count."""
+    """A real SIGKILL between checkpoints; the resumed run ends at the planned frame count, its rows equal an
+    uninterrupted run's (time/* aside: same machine, one thread) and no temporary file is left."""
     import signal
     import time
 
-    args = [
-        "stage=nominal",
-        "experiment=smoke",
-        "observation=ogm",
-        "stage.total_frames=1280",
-        f"run_dir={tmp_path}",
-        f"hydra.run.dir={tmp_path}/hydra",
-    ]
+    common = ["stage=nominal", "experiment=smoke", "observation=ogm", "stage.total_frames=1280"]
+    common += ["stage.num_threads=1", "stage.checkpoint.every=1"]
+    whole = tmp_path / "whole"
+    res = _cli(*common, f"run_dir={whole}", f"hydra.run.dir={whole}/hydra")
+    assert res.returncode == 0, res.stderr[-3000:]
+    tmp_path = tmp_path / "killed"
+    args = [*common, f"run_dir={tmp_path}", f"hydra.run.dir={tmp_path}/hydra"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "dugmr.cli", *args],
         cwd=ROOT,
@@ -399,3 +399,10 @@ def test_resume_after_kill_minus_nine(tmp_path):
     assert torch.load(tmp_path / "nominal.pt", weights_only=False)["frames"] == 1280
     steps = [json.loads(x)["step"] for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert steps == list(range(1, len(steps) + 1))
+
+    def rows(d):
+        lines = (d / "metrics.jsonl").read_text().splitlines()
+        return [{k: v for k, v in json.loads(x).items() if not k.startswith("time/")} for x in lines]
+
+    assert rows(tmp_path) == rows(whole)
+    assert not list(tmp_path.rglob("*.tmp"))

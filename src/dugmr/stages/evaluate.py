@@ -293,7 +293,8 @@ def refuse_training_run(run_dir: Path) -> None:
     saved = run_dir / "config.yaml"
     if not saved.is_file():
         return
-    stage = (OmegaConf.load(saved).get("stage") or {}).get("name")
+    node = OmegaConf.to_container(OmegaConf.load(saved))
+    stage = (node.get("stage") or {}).get("name") if isinstance(node, dict) else None
     if stage != "evaluate":
         raise RunExists(
             f"run_dir={run_dir} holds a stage={stage} run (its config.yaml); an evaluation writes into its own "

@@ -176,6 +176,7 @@ class PPOStage(ABC):
     eval_env: EnvBase
     actor: TensorDictModuleBase
     critic: TensorDictModuleBase
+    last_eval: dict[str, float]
 
     # --- hooks every stage implements --------------------------------------------------------------
 
@@ -384,7 +385,7 @@ class PPOStage(ABC):
 
         self.frames, self.updates, self.wall_before = 0, 0, 0.0
         self.window: dict[str, deque] = {k: deque(maxlen=int(st.log.window)) for k in self.window_keys}
-        self.last_eval: dict[str, float] = {}
+        self.last_eval = {}
         self.resume()
         done_before = self.finished_result()
         if done_before is not None:

@@ -216,3 +216,20 @@ def test_stale_temporary_files_are_cleaned_when_a_run_is_opened(tmp_path):
         p.write_text("x")
     assert sorted(clean_stale_tmp(tmp_path)) == sorted(stale)
     assert all(p.exists() for p in keep) and not any(p.exists() for p in stale)
+
+
+def test_an_interrupted_atomic_save_leaves_no_temporary_file(tmp_path, monkeypatch):
+    from dugmr import artifacts
+
+    artifacts.atomic_save({"a": 1}, tmp_path / "x.pt")
+
+    def interrupted(obj, f):
+        f.write(b"half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(artifacts.torch, "save", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        artifacts.atomic_save({"a": 2}, tmp_path / "x.pt")
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.pt"]
+    assert torch.load(tmp_path / "x.pt") == {"a": 1}  # the old file, whole

@@ -131,10 +131,10 @@ def _resumed_config(cfg: DictConfig, run_dir: Path) -> DictConfig:
     return saved
 
 
-def write_run_config(cfg: DictConfig, run_dir: Path) -> Path:
-    """Write ``run_dir/config.yaml`` atomically (after the stage's checks passed: see :func:`prepare_run`)."""
-    path = Path(run_dir) / "config.yaml"
-    tmp = path.with_name(f".config.yaml.{os.getpid()}.tmp")
+def write_run_config(cfg: DictConfig, run_dir: Path, name: str = "config.yaml") -> Path:
+    """Write ``run_dir/<name>`` atomically (after the stage's checks passed: see :func:`prepare_run`)."""
+    path = Path(run_dir) / name
+    tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
     OmegaConf.save(cfg, tmp, resolve=True)
     os.replace(tmp, path)
     return path

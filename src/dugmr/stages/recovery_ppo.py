@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -38,7 +38,8 @@ from dugmr.envs import env_state, set_env_state
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.recovery import RecoveryCollector, semi_mdp_advantage
 from dugmr.rewards import RECOVERY_TERMS, RecoveryRewardConfig
-from dugmr.stages.common import evaluate, first_episode_outcomes, outcome_summary, resolved
+from dugmr.rundir import release_run_dir
+from dugmr.stages.common import evaluate, first_episode_outcomes, outcome_summary, resolved, write_run_config
 from dugmr.stages.nominal_ppo import build_env
 from dugmr.stages.ppo_loop import OUTCOMES, PPOStage
 
@@ -84,12 +85,18 @@ class RecoveryPPO(PPOStage):
             if not p.is_file():
                 raise FileNotFoundError(f"stage.{k}={p}: no such file (run the stages before stage=recovery)")
         cfg, _ = adopt_policy_config(cfg, self.paths["nominal"], st.get("policy_config", "auto"))
-        OmegaConf.save(cfg, run_dir / "recovery.yaml", resolve=True)
         # logs and the resumable checkpoint in run_dir/recovery (the nominal stage owns run_dir/metrics.*);
-        # the same command again resumes
+        # the same command again resumes. recovery.yaml is written once setup passed (write_config)
         self.prepare(cfg, run_dir, run_dir / "recovery", True, int(cfg.seed) + int(cfg.stage.seed_offset))
-        self.reward_cfg = from_dict(RecoveryRewardConfig, resolved(cfg.stage.reward), prefix="stage.reward.")
-        self.reward_cfg.validate()
+        try:
+            self.reward_cfg = from_dict(RecoveryRewardConfig, resolved(cfg.stage.reward), prefix="stage.reward.")
+            self.reward_cfg.validate()
+        except BaseException:
+            release_run_dir(run_dir)
+            raise
+
+    def write_config(self) -> None:
+        write_run_config(self.cfg, self.run_dir, "recovery.yaml")
 
     def setup(self) -> None:
         cfg, st, paths, chash = self.cfg, self.cfg.stage, self.paths, self.chash

@@ -15,6 +15,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from dugmr import rundir
 from dugmr.envs import env_state, make_env, set_env_state
 from dugmr.rundir import RunDirLocked, RunExists, clean_stale_tmp, lock_run_dir, release_run_dir
 from dugmr.stages import nominal_ppo
@@ -76,6 +77,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, monkeypatch):
     assert sum(r["train/episodes"] for r in a) > 0  # auto-resets happened inside the batches
     for ra, rb in zip(a, b, strict=True):
         assert ra == rb, {k: (ra.get(k), rb.get(k)) for k in ra if ra.get(k) != rb.get(k)}
+    assert not rundir._HELD  # every lock released, the interrupted run's too
     wa = torch.load(whole / "nominal.pt", weights_only=False)["actor"]
     wb = torch.load(part / "nominal.pt", weights_only=False)["actor"]
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
@@ -158,6 +160,7 @@ def test_a_command_that_fails_in_setup_leaves_the_run_as_it_was(finished, tmp_pa
     with pytest.raises(ValueError, match="dt"):
         nominal_ppo.run(_cfg(f"run_dir={tmp_path}", "env.dt=0"))
     assert not (tmp_path / "config.yaml").exists()
+    assert not rundir._HELD  # the failed commands released their locks
 
 
 # --- lock, stale files ---------------------------------------------------------------------------------
@@ -201,6 +204,7 @@ def test_the_lock_refuses_a_stage_in_another_process(tmp_path):
     finally:
         holder.kill()
         holder.wait()
+        holder.stdout.close()
     assert os.getpid() != holder.pid
 
 

@@ -108,7 +108,10 @@ class NominalPPO(PPOStage):
     def __init__(self, cfg: DictConfig) -> None:
         cfg, run_dir, resuming = prepare_run(cfg, final=f"{self.name}.pt")
         try:
-            self.prepare(cfg, run_dir, run_dir, resuming, int(cfg.seed))
+            self.prepare(cfg, run_dir, run_dir, resuming, int(cfg.seed))  # takes the lock again: run() drops it
+        finally:
+            release_run_dir(run_dir)  # prepare_run's hold
+        try:
             st = cfg.stage
             self.num_envs, self.fpb = int(st.num_envs), int(st.frames_per_batch)
             if self.fpb % self.num_envs:

@@ -20,12 +20,13 @@ recovery transitions (decisions), the only ones that enter the buffer. Writes to
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -33,11 +34,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from dugmr.artifacts import adopt_policy_config, load_policy, load_rvf, load_thresholds
 from dugmr.config import from_dict
 from dugmr.control.switching import SwitchingController
+from dugmr.envs import env_state, set_env_state
 from dugmr.errors import MissingFileError
 from dugmr.models import count_parameters, make_actor, make_critic
 from dugmr.recovery import RecoveryCollector, semi_mdp_advantage
 from dugmr.rewards import RECOVERY_TERMS, RecoveryRewardConfig
-from dugmr.stages.common import evaluate, first_episode_outcomes, outcome_summary, resolved
+from dugmr.rundir import release_run_dir
+from dugmr.stages.common import evaluate, first_episode_outcomes, outcome_summary, resolved, write_run_config
 from dugmr.stages.nominal_ppo import build_env
 from dugmr.stages.ppo_loop import OUTCOMES, PPOStage
 
@@ -83,12 +86,18 @@ class RecoveryPPO(PPOStage):
             if not p.is_file():
                 raise MissingFileError(f"stage.{k}={p}: no such file (run the stages before stage=recovery)")
         cfg, _ = adopt_policy_config(cfg, self.paths["nominal"], st.get("policy_config", "auto"))
-        OmegaConf.save(cfg, run_dir / "recovery.yaml", resolve=True)
         # logs and the resumable checkpoint in run_dir/recovery (the nominal stage owns run_dir/metrics.*);
-        # the same command again resumes
+        # the same command again resumes. recovery.yaml is written once setup passed (write_config)
         self.prepare(cfg, run_dir, run_dir / "recovery", True, int(cfg.seed) + int(cfg.stage.seed_offset))
-        self.reward_cfg = from_dict(RecoveryRewardConfig, resolved(cfg.stage.reward), prefix="stage.reward.")
-        self.reward_cfg.validate()
+        try:
+            self.reward_cfg = from_dict(RecoveryRewardConfig, resolved(cfg.stage.reward), prefix="stage.reward.")
+            self.reward_cfg.validate()
+        except BaseException:
+            release_run_dir(run_dir)
+            raise
+
+    def write_config(self) -> None:
+        write_run_config(self.cfg, self.run_dir, "recovery.yaml")
 
     def setup(self) -> None:
         cfg, st, paths, chash = self.cfg, self.cfg.stage, self.paths, self.chash
@@ -127,6 +136,27 @@ class RecoveryPPO(PPOStage):
             self.reward_cfg,
             log_prob_key=lp_key,
         )
+
+    def collector_state(self) -> dict[str, Any] | None:
+        # the env (simulator, tracker, transforms) and the collector's switch state: the carried tensordict,
+        # the mode and score of each env and the open recovery decisions of the assembler
+        c = self.collector
+        if c.td is None:
+            return None
+        return {
+            "env": env_state(self.env),
+            "td": c.td.clone(),
+            "switch": copy.deepcopy({k: getattr(c, k) for k in ("root_score", "mode", "prev_action", "t")}),
+            "assembler": copy.deepcopy(c.assembler),
+        }
+
+    def load_collector_state(self, state: Any) -> None:
+        c = self.collector
+        set_env_state(self.env, state["env"])
+        c.td = state["td"].clone()
+        for k, v in copy.deepcopy(state["switch"]).items():
+            setattr(c, k, v)
+        c.assembler = copy.deepcopy(state["assembler"])
 
     def banner(self) -> str:
         return (

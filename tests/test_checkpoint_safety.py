@@ -105,3 +105,32 @@ def test_committed_checkpoints_load_safely(name):
 def test_committed_rvf_builds():
     rvf = load_rvf(COMMITTED / "rvf.pt", observation="dugm")
     assert sum(p.numel() for p in rvf.parameters()) == 117_489
+
+
+def test_plain_state_round_trips_through_a_weights_only_load(tmp_path):
+    """Resume state (TensorDicts, numpy arrays, dugmr objects) saved as plain data loads weights-only."""
+    from tensordict import TensorDict
+
+    from dugmr.artifacts import atomic_save, from_plain, read_checkpoint, to_plain
+    from dugmr.rewards import RecoveryRewardConfig
+
+    state = {
+        "td": TensorDict({"a": torch.arange(3), "n": {"b": torch.ones(3, 2)}}, batch_size=[3]),
+        "arr": np.arange(4, dtype=np.uint32),
+        "cfg": RecoveryRewardConfig(goal=3.0),
+        "mix": [1, (2.5, "x"), None],
+    }
+    atomic_save({"collector": to_plain(state)}, tmp_path / "s.pt")
+    back = from_plain(read_checkpoint(tmp_path / "s.pt")["collector"])
+    assert torch.equal(back["td"]["n", "b"], torch.ones(3, 2)) and back["td"].batch_size == torch.Size([3])
+    assert back["arr"].dtype == np.uint32 and back["arr"].tolist() == [0, 1, 2, 3]
+    assert isinstance(back["cfg"], RecoveryRewardConfig) and back["cfg"].goal == 3.0
+    assert back["mix"] == [1, (2.5, "x"), None]
+
+
+def test_plain_state_refuses_a_foreign_class():
+    from dugmr.artifacts import from_plain
+    from dugmr.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="outside dugmr"):
+        from_plain({"__dugmr_object__": "os:system", "state": {}})

@@ -69,6 +69,67 @@ def atomic_save(obj: Any, path: str | Path) -> Path:
     return path
 
 
+_TD, _ND, _OBJ = "__tensordict__", "__ndarray__", "__dugmr_object__"
+
+
+def to_plain(x: Any) -> Any:
+    """``x`` as tensors, numbers, strings and plain containers, so that a weights-only load can read it back
+    (:func:`from_plain`): the resume state of a collector holds TensorDicts, numpy arrays and dugmr's own
+    objects (the tracker's state, the recovery assembler), none of which a weights-only unpickler may build.
+    An object is kept as its class name and attributes and rebuilt only if the class is dugmr's own."""
+    from tensordict import TensorDictBase
+
+    if x is None or isinstance(x, (bool, int, float, str, torch.Tensor)):
+        return x
+    if isinstance(x, TensorDictBase):
+        return {_TD: to_plain(x.to_dict()), "batch_size": list(x.batch_size)}
+    if isinstance(x, np.ndarray):
+        if x.dtype == object:
+            raise TypeError("to_plain: an object array cannot be saved as plain data")
+        return {_ND: torch.from_numpy(np.ascontiguousarray(x).copy())}
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, dict):
+        return {k: to_plain(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [to_plain(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(to_plain(v) for v in x)
+    cls = type(x)
+    if cls.__module__.startswith("dugmr.") and hasattr(x, "__dict__"):
+        return {_OBJ: f"{cls.__module__}:{cls.__qualname__}", "state": to_plain(vars(x))}
+    raise TypeError(f"to_plain: cannot save a {cls.__module__}.{cls.__qualname__} as plain data")
+
+
+def from_plain(x: Any) -> Any:
+    """The inverse of :func:`to_plain`; refuses to rebuild any class that is not dugmr's own."""
+    if isinstance(x, list):
+        return [from_plain(v) for v in x]
+    if isinstance(x, tuple):
+        return tuple(from_plain(v) for v in x)
+    if not isinstance(x, dict):
+        return x
+    if _TD in x:
+        from tensordict import TensorDict
+
+        return TensorDict(from_plain(x[_TD]), batch_size=x["batch_size"])
+    if _ND in x:
+        return x[_ND].numpy()
+    if _OBJ in x:
+        module, _, name = str(x[_OBJ]).partition(":")
+        if not module.startswith("dugmr."):
+            raise CheckpointError(f"checkpoint state names a class outside dugmr: {x[_OBJ]}")
+        import importlib
+
+        cls: Any = importlib.import_module(module)
+        for part in name.split("."):
+            cls = getattr(cls, part)
+        obj = cls.__new__(cls)
+        obj.__dict__.update(from_plain(x["state"]))
+        return obj
+    return {k: from_plain(v) for k, v in x.items()}
+
+
 def _safe_globals() -> list[Any]:
     """The few non-tensor types a checkpoint may hold besides tensors, numbers, strings and plain containers.
 

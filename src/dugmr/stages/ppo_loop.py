@@ -44,7 +44,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 
-from dugmr.artifacts import CHECKPOINT_VERSION, atomic_save, load_checkpoint
+from dugmr.artifacts import CHECKPOINT_VERSION, atomic_save, from_plain, load_checkpoint, to_plain
 from dugmr.loggers import make_logger
 from dugmr.rundir import clean_stale_tmp, lock_run_dir, release_run_dir
 from dugmr.stages.common import Progress, config_hash, resolved, rng_state, seed_everything, set_rng_state
@@ -348,7 +348,7 @@ class PPOStage(ABC):
         if ckpt is None:
             return
         if ckpt.get("collector") is not None:
-            self.load_collector_state(ckpt["collector"])
+            self.load_collector_state(from_plain(ckpt["collector"]))
         set_rng_state(ckpt["rng"], self.rng_env())
         if "shuffle" in ckpt:
             self.generator.set_state(ckpt["shuffle"])
@@ -460,7 +460,7 @@ class PPOStage(ABC):
                         shuffle=self.generator.get_state(),
                         window={k: list(v) for k, v in self.window.items()},
                         last_eval=self.last_eval,
-                        collector=self.collector_state(),
+                        collector=to_plain(self.collector_state()),
                     ),
                     self.latest,
                 )

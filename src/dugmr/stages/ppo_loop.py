@@ -299,13 +299,21 @@ class PPOStage(ABC):
         self.eval_env.close()
         if not self.env.is_closed:
             self.env.close()
+        self.unlock()
+
+    def unlock(self) -> None:
+        """Release the run-directory lock :meth:`prepare` took (once; :meth:`run` and :meth:`close` call it)."""
+        if getattr(self, "_locked", False):
+            self._locked = False
+            release_run_dir(self.run_dir)
 
     # --- the skeleton ------------------------------------------------------------------------------
 
     def prepare(self, cfg: DictConfig, run_dir: Path, work_dir: Path, resuming: bool, seed: int) -> None:
         """Fix the run's settings (call from the stage's ``__init__``): torch threads, global seeds, config hash."""
         self.cfg, self.run_dir, self.work_dir, self.resuming, self.seed = cfg, run_dir, work_dir, resuming, seed
-        lock_run_dir(run_dir)  # re-entrant: prepare_run may hold it already; released at the end of run()
+        lock_run_dir(run_dir)  # re-entrant: prepare_run may hold it already; released by unlock()
+        self._locked = True
         clean_stale_tmp(work_dir, depth=3)
         self.threads = configure(cfg.stage.get("num_threads", "auto"), verbose=True)
         seed_everything(seed)
@@ -374,7 +382,7 @@ class PPOStage(ABC):
         try:
             return self._run()
         finally:
-            release_run_dir(self.run_dir)
+            self.unlock()
 
     def _run(self) -> dict[str, Any]:
         st = self.cfg.stage

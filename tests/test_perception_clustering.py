@@ -212,3 +212,49 @@ def test_numba_clusters_equal_torch_on_ring_edge_cases():
         # a ratio of two counts (flagged / all returns) that agree exactly: one division each, correctly
         # rounded in both, so at most an ulp apart if one backend divided differently (e.g. by a reciprocal)
         torch.testing.assert_close(ca["static_frac"], cb["static_frac"], rtol=2 * EPS64, atol=0, msg=f"step {step}")
+
+
+def _core_clusters(scan: torch.Tensor, backend: str) -> dict[str, torch.Tensor]:
+    core = TrackerCore({"backend": backend})
+    core.step(scan[None], torch.zeros(1, 5))
+    return core.last_clusters
+
+
+@pytest.mark.parametrize("spacing", [0.42, 0.48, 0.56])
+@pytest.mark.parametrize("n", [2, 3, 4])
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_a_group_abreast_is_split_into_its_people(n, spacing, backend):
+    # n people side by side, centres `spacing` apart (touching at 0.48, overlapping at 0.42): one cluster
+    # too wide for a person, cut at its concave junctions into one cluster per person near each centre.
+    if backend == "numba" and not perception_kernels.AVAILABLE:
+        pytest.skip("numba not installed")
+    gen = torch.Generator().manual_seed(n)
+    # Overlapping bodies far away (a few noisy beams each) are beyond it: no test claims them.
+    for rng_, bearing in ((2.5, 0.3), (5.0, -1.0))[: 1 if spacing < 0.48 else 2]:
+        centres = []
+        for i in range(n):
+            off = (i - (n - 1) / 2) * spacing
+            centres.append((rng_ * math.cos(bearing) - off * math.sin(bearing),
+                            rng_ * math.sin(bearing) + off * math.cos(bearing)))
+        scan = scan_of((0.0, 0.0, 0.0), circles=[(x, y, 0.24) for x, y in centres], noise_std=0.01, generator=gen)
+        c = _core_clusters(scan, backend)
+        assert int(c["valid"].sum()) == n, (rng_, int(c["valid"].sum()))
+        got = c["centre"][0][c["valid"][0]]
+        for x, y in centres:
+            assert float(torch.linalg.vector_norm(got - torch.tensor([x, y], dtype=got.dtype), dim=-1).min()) < 0.12
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_one_wide_person_a_wall_and_a_box_are_not_split(backend):
+    if backend == "numba" and not perception_kernels.AVAILABLE:
+        pytest.skip("numba not installed")
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(20):  # noise must not cut a single body's convex arc
+        scan = scan_of((0.0, 0.0, 0.0), circles=[(1.2, 0.0, 0.28)], noise_std=0.02, generator=gen)
+        assert int(_core_clusters(scan, backend)["valid"].sum()) == 1
+    # a concave room corner seen from inside and a convex box corner: straight pieces, all rejected
+    box = [(2.0, -0.5, 2.0, 0.5), (2.0, 0.5, 3.0, 0.5)]
+    corner = [(3.0, -1.0, 3.0, 1.0), (3.0, 1.0, 1.0, 1.0)]
+    for segs in (box, corner):
+        scan = scan_of((0.0, 0.0, 0.0), segments=segs, noise_std=0.01, generator=gen)
+        assert int(_core_clusters(scan, backend)["valid"].sum()) == 0, segs

@@ -27,6 +27,14 @@ clustering:
   radius_max: 0.3
   fit_radius: 0.24
   fit_iters: 3
+  split_min_width: 0.5
+  split_max_width: 2.5
+  split_prominence: 0.05
+  split_window: 0.15
+  split_reach: 0.35
+  split_min_piece: 0.15
+  split_part_width: 0.48
+  split_round_ratio: 0.28
 kalman:
   accel_std: 0.6
   meas_std: 0.02

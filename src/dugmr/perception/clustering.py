@@ -16,6 +16,8 @@ Algorithm:
      a cluster. Invalid beams belong to no cluster, so they never form or join one.
   2. The scan is read from the first cluster start (so a cluster across beam 0 stays whole) and clusters
      are labelled by a cumulative sum of starts; per-cluster sums come from ``scatter``.
+  2b. Wide clusters (a group's merged silhouettes) are cut at their concave junctions (:func:`split_marks`):
+     each cut starts a new cluster, and the labels are recomputed.
   3. Filters: number of points, chord width (first to last point) and, for clusters wide enough to tell,
      curvature (largest distance of a point from the chord): walls and box faces are straight, pedestrians
      are arcs.
@@ -29,6 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from dugmr.perception.config import ClusterConfig
@@ -133,6 +136,8 @@ def cluster_scan(
     first_valid = valid.to(torch.int8).argmax(dim=1)
     start = start | (no_start[:, None] & (torch.arange(r, device=dev)[None] == first_valid[:, None]))
 
+    start = _split_wide(start, valid, rng, px, py, cfg)
+
     # 2. Read each scan from its first cluster start, label by cumulative starts.
     s0 = start.to(torch.int8).argmax(dim=1)  # [B]
     order = torch.remainder(s0[:, None] + torch.arange(r, device=dev)[None], r)  # [B, R] beam at position o
@@ -219,6 +224,133 @@ def cluster_scan(
     if k < max_clusters:
         out = _pad(out, max_clusters)
     return out
+
+
+def split_marks(  # noqa: ANN201
+    members, nm, rng, px, py, dphi, win, reach, prom, min_piece, max_width, part, round_ratio, marks,  # noqa: ANN001
+):
+    """Cuts of one wide cluster into people; returns their number, written in order to ``marks``.
+
+    ``members[:nm]`` are the cluster's beams in scan order (indices into ``rng``, ``px``, ``py``).
+
+    1. Concave junctions: member ``t`` is one when its range is the largest within ``win`` metres of arc on
+       either side (strictly before it, at least after it, so a tie cuts once), exceeds the smallest range
+       within ``reach`` metres on each side by ``prom``, and both end points are at least ``min_piece`` from
+       it.
+    2. A piece still wider than ``max_width`` (bodies that overlap too much for a junction to show, or a
+       far group hit by a few noisy beams each) is cut into ``round(chord / part)`` (at least 2) parts of
+       equal length along its chord, unless it bulges from its chord by ``round_ratio`` of the chord or
+       more (one large round object).
+
+    A cut before member ``t`` is recorded as ``t``, the first member of the next piece. Plain Python on
+    numpy arrays: the torch reference calls it as it is, the numba kernel compiles this same function.
+    """
+    junc = np.empty(nm + 1, dtype=np.int64)
+    nj = 0
+    j0 = members[0]
+    j1 = members[nm - 1]
+    for t in range(1, nm - 1):
+        j = members[t]
+        rt = rng[j]
+        h = max(1, int(win / (rt * dphi)))
+        ok = True
+        for u in range(max(0, t - h), min(nm, t + h + 1)):
+            ru = rng[members[u]]
+            if (u < t and ru >= rt) or (u > t and ru > rt):
+                ok = False
+                break
+        if not ok:
+            continue
+        hr = max(2, int(reach / (rt * dphi)))
+        lmin = rt
+        for u in range(max(0, t - hr), t):
+            lmin = min(lmin, rng[members[u]])
+        rmin = rt
+        for u in range(t + 1, min(nm, t + hr + 1)):
+            rmin = min(rmin, rng[members[u]])
+        if rt - lmin < prom or rt - rmin < prom:
+            continue
+        dx0 = px[j] - px[j0]
+        dy0 = py[j] - py[j0]
+        dx1 = px[j1] - px[j]
+        dy1 = py[j1] - py[j]
+        if math.sqrt(dx0 * dx0 + dy0 * dy0) < min_piece or math.sqrt(dx1 * dx1 + dy1 * dy1) < min_piece:
+            continue
+        junc[nj] = t + 1
+        nj += 1
+    junc[nj] = nm
+    cnt = 0
+    lo = 0
+    for q in range(nj + 1):
+        hi = junc[q]
+        ja = members[lo]
+        ex = px[members[hi - 1]] - px[ja]
+        ey = py[members[hi - 1]] - py[ja]
+        w2 = ex * ex + ey * ey
+        w = math.sqrt(w2)
+        bend = 0.0
+        if w > max_width:
+            for t in range(lo + 1, hi - 1):
+                j = members[t]
+                bend = max(bend, abs((px[j] - px[ja]) * ey - (py[j] - py[ja]) * ex) / w)
+        # One round object's arc bulges by up to half its chord (a semicircle); people abreast by a quarter
+        # (two) or less: an arc that bulges more is furniture, a pillar, not a row of people.
+        if w > max_width and bend < round_ratio * w:
+            n = max(2, int(w / part + 0.5))
+            prev = 0
+            for t in range(lo + 1, hi):
+                j = members[t]
+                f = ((px[j] - px[ja]) * ex + (py[j] - py[ja]) * ey) / w2
+                k = min(n - 1, max(0, int(f * n)))
+                if k > prev:
+                    marks[cnt] = t
+                    cnt += 1
+                    prev = k
+        if hi < nm:
+            marks[cnt] = hi
+            cnt += 1
+        lo = hi
+    return cnt
+
+
+def _split_wide(
+    start: torch.Tensor, valid: torch.Tensor, rng: torch.Tensor, px: torch.Tensor, py: torch.Tensor,
+    cfg: ClusterConfig,
+) -> torch.Tensor:
+    """``start`` [B, R] with the cuts of every wide cluster (chord in (split_min_width, split_max_width],
+    a point count within the filters) added. Loops in Python over the few wide clusters, on the CPU."""
+    b, r = start.shape
+    if b == 0 or not bool(start.any()):
+        return start
+    st, va = start.cpu().numpy(), valid.cpu().numpy()
+    rr, xx, yy = rng.cpu().numpy(), px.cpu().numpy(), py.cpu().numpy()
+    out = st.copy()
+    dphi = 2 * math.pi / r
+    marks = [0] * r
+    for e in range(b):
+        beams = [j for j in range(r) if va[e, j]]
+        if not beams:
+            continue
+        s_first = next(i for i, j in enumerate(beams) if st[e, j])
+        ring = beams[s_first:] + beams[:s_first]  # valid beams from the first start round the ring
+        cuts = [i for i, j in enumerate(ring) if st[e, j]] + [len(ring)]
+        for c in range(len(cuts) - 1):
+            mem = ring[cuts[c] : cuts[c + 1]]
+            nm = len(mem)
+            if not cfg.min_points <= nm <= cfg.max_points:
+                continue
+            ex, ey = xx[e, mem[-1]] - xx[e, mem[0]], yy[e, mem[-1]] - yy[e, mem[0]]
+            w = math.sqrt(ex * ex + ey * ey)
+            if not cfg.split_min_width < w <= cfg.split_max_width:
+                continue
+            n = split_marks(
+                np.asarray(mem), nm, rr[e], xx[e], yy[e], dphi, cfg.split_window, cfg.split_reach,
+                cfg.split_prominence, cfg.split_min_piece, cfg.max_width, cfg.split_part_width,
+                cfg.split_round_ratio, marks,
+            )
+            for i in range(n):
+                out[e, mem[marks[i]]] = True
+    return torch.from_numpy(out).to(start.device)
 
 
 def fit_circles(

@@ -56,8 +56,35 @@ class ClusterConfig:
     radius_max: float = 0.30  # m
     fit_radius: float = 0.24  # m, middle of the simulator's pedestrian radii
     fit_iters: int = 3
+    # Groups: people walking side by side give one cluster of their merged silhouettes, too wide for one
+    # person. A cluster whose chord lies in (split_min_width, split_max_width] is cut at its concave
+    # junctions (split_marks): a beam whose range is the largest within +-split_window (m along the arc)
+    # and exceeds the smallest range within split_reach on each side by split_prominence. Two touching
+    # bodies give a junction 0.2-0.25 m deeper than their fronts, 0.1 m when they overlap by 0.1 m; one body's
+    # convex arc has no interior maximum, and the prominence is 4 sigma_r of the noisiest scan. Each piece
+    # then passes the usual filters, so a wall's pieces stay rejected (straight).
+    split_min_width: float = 0.50  # m, above one pedestrian's chord in practice (<= 0.56 m only for r = 0.28)
+    split_max_width: float = 2.50  # m, four people abreast
+    split_prominence: float = 0.05  # m
+    split_window: float = 0.15  # m
+    split_reach: float = 0.35  # m
+    split_min_piece: float = 0.15  # m, a cut leaves at least this chord on each side
+    # A piece still wider than max_width after the junction cuts is cut into parts of about this chord
+    # (the visible chord of one body, 2 x fit_radius): overlapping bodies, or far ones hit by a few beams.
+    split_part_width: float = 0.48  # m
+    # ... unless it bulges from its chord by this fraction of the chord: one round object (a semicircle
+    # bulges 0.5, two people abreast ~0.25, three ~0.17), e.g. a pillar, stays whole (and is dropped).
+    split_round_ratio: float = 0.28
 
     def validate(self) -> None:
+        check_range("clustering.split_min_width", self.split_min_width, 0.0, 10.0)
+        check_range("clustering.split_max_width", self.split_max_width, 0.0, 10.0)
+        check_range("clustering.split_prominence", self.split_prominence, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_window", self.split_window, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_reach", self.split_reach, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_min_piece", self.split_min_piece, 0.0, 10.0)
+        check_range("clustering.split_part_width", self.split_part_width, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_round_ratio", self.split_round_ratio, 0.0, 10.0)
         check_range("clustering.lambda_deg", self.lambda_deg, 1.0, 89.0)
         check_range("clustering.sigma_r", self.sigma_r, 0.0, 1.0)
         check_range("clustering.min_break", self.min_break, 0.0, 5.0)

@@ -28,6 +28,7 @@ import torch
 
 from dugmr import _atomics
 from dugmr._numba import run_chunked
+from dugmr.perception import clustering
 
 if TYPE_CHECKING:
     from dugmr.perception.config import TrackerConfig
@@ -45,7 +46,8 @@ _F_NAMES = (
     "range_max", "lambda", "sigma_r", "min_break", "min_width", "max_width", "straight_abs", "straight_rel",
     "radius_min", "radius_max", "meas_std", "meas_std_per_m", "init_pos_std", "init_vel_std", "gate_chi2",
     "gate_max_dist", "birth_min_dist", "moving_dist", "moving_speed", "moving_chi2", "dt", "straight_min_width",
-    "motion_grace", "fit_radius", "map_res", "map_fraction",
+    "motion_grace", "fit_radius", "map_res", "map_fraction", "split_min_width", "split_max_width", "split_prom",
+    "split_window", "split_reach", "split_min_piece", "split_part", "split_round",
 )
 _I_NAMES = (
     "max_gap_beams", "min_points", "max_points", "max_clusters", "birth_hits", "max_misses", "require_motion",
@@ -55,7 +57,8 @@ _I_NAMES = (
 (_RANGE_MAX, _LAMBDA, _SIGMA_R, _MIN_BREAK, _MIN_WIDTH, _MAX_WIDTH, _STRAIGHT_ABS, _STRAIGHT_REL, _RADIUS_MIN,
  _RADIUS_MAX, _MEAS_STD, _MEAS_STD_PER_M, _INIT_POS_STD, _INIT_VEL_STD, _GATE_CHI2, _GATE_MAX_DIST,
  _BIRTH_MIN_DIST, _MOVING_DIST, _MOVING_SPEED, _MOVING_CHI2, _DT, _STRAIGHT_MIN_WIDTH, _MOTION_GRACE,
- _FIT_RADIUS, _MAP_RES, _MAP_FRACTION) = range(
+ _FIT_RADIUS, _MAP_RES, _MAP_FRACTION, _SPLIT_MIN_WIDTH, _SPLIT_MAX_WIDTH, _SPLIT_PROM, _SPLIT_WINDOW, _SPLIT_REACH,
+ _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND) = range(
     len(_F_NAMES)
 )
 (_MAX_GAP, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS, _MAP_ON,
@@ -76,7 +79,10 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "gate_max_dist": a.gate_max_dist, "birth_min_dist": a.birth_min_dist, "moving_dist": a.moving_dist,
         "moving_speed": a.moving_speed, "moving_chi2": a.moving_chi2, "dt": cfg.dt,
         "straight_min_width": c.straight_min_width, "motion_grace": a.motion_grace, "fit_radius": c.fit_radius,
-        "map_res": sm.resolution, "map_fraction": sm.fraction,
+        "map_res": sm.resolution, "map_fraction": sm.fraction, "split_min_width": c.split_min_width,
+        "split_max_width": c.split_max_width, "split_prom": c.split_prominence, "split_window": c.split_window,
+        "split_reach": c.split_reach, "split_min_piece": c.split_min_piece, "split_part": c.split_part_width,
+        "split_round": c.split_round_ratio,
     }
     iv = {
         "max_gap_beams": c.max_gap_beams, "min_points": c.min_points, "max_points": c.max_points,
@@ -107,6 +113,90 @@ if AVAILABLE:
         dy = py[j] - py[q]
         return dx * dx + dy * dy > thr * thr
 
+    _split_marks = njit(cache=True)(clustering.split_marks)
+
+    @njit(cache=True)
+    def _piece(  # pragma: no cover
+        members, lo, hi, px, py, flag, min_pts, max_pts, min_w, max_w, s_minw, s_rel, s_abs, rad_min, rad_max,
+        rho, fit_iters, f_x, f_y, f_r, f_fr, f_fl, ncl,
+    ):
+        """Filters and centre of the cluster ``members[lo:hi]``; returns ``ncl`` plus one when it is kept."""
+        cnt = hi - lo
+        ax = px[members[lo]]
+        ay = py[members[lo]]
+        ex = px[members[hi - 1]] - ax
+        ey = py[members[hi - 1]] - ay
+        w = math.sqrt(ex * ex + ey * ey)
+        if not (cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w):
+            return ncl
+        if w >= s_minw:  # the curvature test, only where it applies (walls skip it)
+            bend = 0.0
+            for t in range(lo, hi):
+                j = members[t]
+                qx = px[j] - ax
+                qy = py[j] - ay
+                if w > 1e-9:
+                    dv = abs(qx * ey - qy * ex) / max(w, 1e-9)
+                else:
+                    dv = math.sqrt(qx * qx + qy * qy)
+                bend = max(bend, dv)
+            if not bend >= max(s_rel * w, s_abs):
+                return ncl
+        sx = 0.0
+        sy = 0.0
+        nf = 0.0
+        for t in range(lo, hi):
+            j = members[t]
+            sx += px[j]
+            sy += py[j]
+            if flag[j]:
+                nf += 1.0
+        nc = max(cnt, 1.0)
+        cx = sx / nc
+        cy = sy / nc
+        cr = max(math.sqrt(cx * cx + cy * cy), 1e-9)
+        push = (math.pi / 4) * min(max(w / 2, rad_min), rad_max)
+        cx = cx + push * cx / cr
+        cy = cy + push * cy / cr
+        f_r[ncl] = math.sqrt(cx * cx + cy * cy)  # the first guess orders the clusters
+        # Fixed-radius circle fit (clustering.fit_circles).
+        gx0 = cx
+        gy0 = cy
+        for _ in range(fit_iters):
+            hxx = 0.0
+            hxy = 0.0
+            hyy = 0.0
+            gx = 0.0
+            gy = 0.0
+            for t in range(lo, hi):
+                j = members[t]
+                dx = px[j] - cx
+                dy = py[j] - cy
+                nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+                ux = dx / nrm
+                uy = dy / nrm
+                res = nrm - rho
+                hxx += ux * ux
+                hxy += ux * uy
+                hyy += uy * uy
+                gx += ux * res
+                gy += uy * res
+            hxx += 1e-6
+            hyy += 1e-6
+            det = hxx * hyy - hxy * hxy
+            cx = cx + (hyy * gx - hxy * gy) / det
+            cy = cy + (hxx * gy - hxy * gx) / det
+        mx = gx0 - cx
+        my = gy0 - cy
+        if not (math.sqrt(mx * mx + my * my) <= rho):  # diverged (or NaN): keep the guess
+            cx = gx0
+            cy = gy0
+        f_x[ncl] = cx
+        f_y[ncl] = cy
+        f_fr[ncl] = math.sqrt(cx * cx + cy * cy)
+        f_fl[ncl] = nf / nc
+        return ncl + 1
+
     @njit(cache=True)
     def _cluster_one(  # pragma: no cover
         scan, cos, sin, factors, fp, ip, c_x, c_y, c_rng, c_frac, c_valid, wf, wb, wi,
@@ -131,6 +221,8 @@ if AVAILABLE:
         max_gap, min_pts, max_pts, kmax = ip[_MAX_GAP], ip[_MIN_POINTS], ip[_MAX_POINTS], ip[_MAX_CLUSTERS]
         g, keep_steps, persist_steps, gap_steps = ip[_MAP_SIZE], ip[_MAP_KEEP], ip[_MAP_PERSIST], ip[_MAP_GAP]
         inv_res = 1.0 / fp[_MAP_RES]
+        split_min, split_max = fp[_SPLIT_MIN_WIDTH], fp[_SPLIT_MAX_WIDTH]
+        dphi = 2 * math.pi / r
         valid = wb[0]
         flag = wb[1]
         px = wf[0]
@@ -229,12 +321,13 @@ if AVAILABLE:
                 e = starts[base] + r
                 cnt = n_before[r] - n_before[s] + n_before[starts[base]]
                 last = pred[starts[base]] if starts[base] > j_first else lastv
-            ax = px[s]
-            ay = py[s]
-            ex = px[last] - ax
-            ey = py[last] - ay
+            ex = px[last] - px[s]
+            ey = py[last] - py[s]
             w = math.sqrt(ex * ex + ey * ey)
-            if not (cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w):
+            if not (cnt >= min_pts and cnt <= max_pts):
+                continue
+            wide = w > split_min and w <= split_max
+            if not (wide or (w >= min_w and w <= max_w)):
                 continue
             nm = 0
             for o in range(s, e):  # round the ring, skipping the invalid beams a cluster may bridge
@@ -242,73 +335,20 @@ if AVAILABLE:
                 if valid[j]:
                     members[nm] = j
                     nm += 1
-            if w >= s_minw:  # the curvature test, only where it applies (walls skip it)
-                bend = 0.0
-                for t in range(nm):
-                    j = members[t]
-                    qx = px[j] - ax
-                    qy = py[j] - ay
-                    if w > 1e-9:
-                        dv = abs(qx * ey - qy * ex) / max(w, 1e-9)
-                    else:
-                        dv = math.sqrt(qx * qx + qy * qy)
-                    bend = max(bend, dv)
-                if not bend >= max(s_rel * w, s_abs):
-                    continue
-            sx = 0.0
-            sy = 0.0
-            nf = 0.0
-            for t in range(nm):
-                j = members[t]
-                sx += px[j]
-                sy += py[j]
-                if flag[j]:
-                    nf += 1.0
-            nc = max(cnt, 1.0)
-            cx = sx / nc
-            cy = sy / nc
-            cr = max(math.sqrt(cx * cx + cy * cy), 1e-9)
-            push = (math.pi / 4) * min(max(w / 2, rad_min), rad_max)
-            cx = cx + push * cx / cr
-            cy = cy + push * cy / cr
-            f_r[ncl] = math.sqrt(cx * cx + cy * cy)  # the first guess orders the clusters
-            # Fixed-radius circle fit (clustering.fit_circles).
-            gx0 = cx
-            gy0 = cy
-            for _ in range(fit_iters):
-                hxx = 0.0
-                hxy = 0.0
-                hyy = 0.0
-                gx = 0.0
-                gy = 0.0
-                for t in range(nm):
-                    j = members[t]
-                    dx = px[j] - cx
-                    dy = py[j] - cy
-                    nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
-                    ux = dx / nrm
-                    uy = dy / nrm
-                    res = nrm - rho
-                    hxx += ux * ux
-                    hxy += ux * uy
-                    hyy += uy * uy
-                    gx += ux * res
-                    gy += uy * res
-                hxx += 1e-6
-                hyy += 1e-6
-                det = hxx * hyy - hxy * hxy
-                cx = cx + (hyy * gx - hxy * gy) / det
-                cy = cy + (hxx * gy - hxy * gx) / det
-            mx = gx0 - cx
-            my = gy0 - cy
-            if not (math.sqrt(mx * mx + my * my) <= rho):  # diverged (or NaN): keep the guess
-                cx = gx0
-                cy = gy0
-            f_x[ncl] = cx
-            f_y[ncl] = cy
-            f_fr[ncl] = math.sqrt(cx * cx + cy * cy)
-            f_fl[ncl] = nf / nc
-            ncl += 1
+            n_cut = 0
+            if wide:  # a group's merged silhouettes: cut at the concave junctions (`order` is free here)
+                n_cut = _split_marks(
+                    members, nm, rng, px, py, dphi, fp[_SPLIT_WINDOW], fp[_SPLIT_REACH], fp[_SPLIT_PROM],
+                    fp[_SPLIT_MIN_PIECE], max_w, fp[_SPLIT_PART], fp[_SPLIT_ROUND], order,
+                )
+            lo = 0
+            for q in range(n_cut + 1):
+                hi = order[q] if q < n_cut else nm
+                ncl = _piece(
+                    members, lo, hi, px, py, flag, min_pts, max_pts, min_w, max_w, s_minw, s_rel, s_abs,
+                    rad_min, rad_max, rho, fit_iters, f_x, f_y, f_r, f_fr, f_fl, ncl,
+                )
+                lo = hi
         # Nearest first, stable among equal ranges (scan order): an insertion sort, as there are a few
         # kept clusters per scan and np.argsort would allocate.
         for t in range(ncl):

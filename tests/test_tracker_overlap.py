@@ -197,7 +197,7 @@ def test_a_step_that_fails_while_casting_cancels_and_the_next_step_works(monkeyp
     ov = env.transform._overlap
     assert ov._thread.is_alive() and not ov._open
     td, _ = env.step_and_maybe_reset(act(td_next))
-    assert td["next", "tracks", "mean"].shape == (6, 16, 4)
+    assert td["next", "tracks", "mean"].shape == (6, env.transform.core.cfg.max_tracks, 4)
     assert int(ov.ctl[kernels._DONE]) == 6  # the step after the failure tracked all six
 
 

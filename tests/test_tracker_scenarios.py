@@ -113,6 +113,52 @@ def test_occluded_pedestrian_coasts_with_growing_covariance_then_is_dropped():
     assert all(b > a for a, b in zip(traces, traces[1:], strict=False))
 
 
+def test_a_pedestrian_hidden_for_1_5_s_is_reacquired_with_its_id_and_not_reported_while_hidden():
+    # Walking at 1 m/s behind a pillar for 1.5 s: reported for report_max_misses scans of coasting, then
+    # hidden (no report), then the same id again within a scan or two of reappearing.
+    gen = torch.Generator().manual_seed(5)
+    core = TrackerCore()
+    rep = core.cfg.association.report_max_misses
+    pose = (0.0, 0.0, 0.0)
+    tid, hidden_reports, back = None, [], []
+    for t in range(75):
+        ped = (4.0, -3.0 + 1.0 * t * DT, 0.24)
+        occluded = 30 <= t < 45
+        s = scan_of(pose, circles=[ped], segments=[(2.0, -0.8, 2.0, 0.8)] if occluded else [], noise_std=0.01,
+                    generator=gen)
+        out = core.step(s, odom_of(pose))
+        if t == 29:
+            (tid,) = _ids_near(out, [ped[:2]])
+            assert tid >= 0
+        if occluded:
+            hidden_reports.append(bool(out["valid"].any()))
+        elif t >= 47:
+            back.append(_ids_near(out, [ped[:2]])[0])
+    assert hidden_reports[:rep] == [True] * rep and not any(hidden_reports[rep:])
+    assert back == [tid] * len(back)
+
+
+def test_a_pedestrian_who_stops_stays_reported_with_a_stationary_velocity():
+    # Walks 3 s at 1.2 m/s, stands 5 s: reported throughout, the speed near 0 and honest about it.
+    gen = torch.Generator().manual_seed(6)
+    core = TrackerCore()
+    pose = (0.0, 0.0, 0.0)
+    x = -2.0
+    nees = []
+    for t in range(80):
+        v = 1.2 if t < 30 else 0.0
+        out = core.step(scan_of(pose, circles=[(3.0, x, 0.24)], noise_std=0.01, generator=gen), odom_of(pose))
+        if t >= 5:
+            assert bool(out["valid"].any()), t
+        if t >= 45:
+            k = int(out["valid"].nonzero()[0, 0])
+            vel = out["mean"][k, 2:].double()
+            nees.append(float(vel @ torch.linalg.solve(out["cov"][k, 2:, 2:].double(), vel)))
+            assert float(vel.norm()) < 0.15, t
+        x += v * DT
+    assert sum(nees) / len(nees) < 6.0  # 2 dof: honest (mean 2) or cautious, not overconfident
+
+
 def test_outputs_are_in_the_robot_frame():
     gen = torch.Generator().manual_seed(5)
     core = TrackerCore()
@@ -135,11 +181,12 @@ def test_outputs_are_in_the_robot_frame():
 def test_a_single_live_scan():
     core = TrackerCore()
     out = core.step(scan_of((0.0, 0.0, 0.0), circles=[(2.0, 0.0, 0.24)]), odom_of((0.0, 0.0, 0.0)))
-    assert out["mean"].shape == (16, 4) and out["cov"].shape == (16, 4, 4) and out["valid"].shape == (16,)
+    m = core.cfg.max_tracks
+    assert out["mean"].shape == (m, 4) and out["cov"].shape == (m, 4, 4) and out["valid"].shape == (m,)
     tracker = Tracker()
     td = TensorDict({"scan": scan_of((0.0, 0.0, 0.0)), "odom": odom_of((0.0, 0.0, 0.0))}, batch_size=[])
     td = tracker(td)
-    assert td["tracks", "mean"].shape == (16, 4) and td["tracks", "valid"].dtype == torch.bool
+    assert td["tracks", "mean"].shape == (m, 4) and td["tracks", "valid"].dtype == torch.bool
 
 
 @pytest.mark.parametrize("bad", ["nan", "inf", "mixed"])

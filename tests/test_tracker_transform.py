@@ -11,12 +11,12 @@ from torchrl.envs import Compose, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from dugmr import make_env
-from dugmr.perception import Tracker, TrackerCore
+from dugmr.perception import Tracker, TrackerConfig, TrackerCore
 from dugmr.perception import kernels as perception_kernels
 from dugmr.perception.synthetic import odom_of, scan_of
 from dugmr.perception.tracking import OUTPUT_KEYS
 
-M = 16
+M = TrackerConfig().max_tracks  # track slots (conf/perception/tracker.yaml)
 
 
 def _rollout_inputs(b: int, steps: int, seed: int = 0) -> list[tuple[torch.Tensor, torch.Tensor]]:

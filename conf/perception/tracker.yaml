@@ -3,8 +3,8 @@
 # docstrings in src/dugmr/perception/config.py and docs/tracking.md give the reason for each value (the noise
 # values were tuned with scripts/eval_tracking.py). tests/test_perception_config.py keeps this file equal to
 # the dataclass defaults. Build with dugmr.perception.tracker_config(OmegaConf.to_container(cfg.perception)).
-max_tracks: 16
-max_clusters: 24
+max_tracks: 64
+max_clusters: 64
 num_beams: 360
 range_max: 8.0
 dt: 0.1
@@ -46,8 +46,10 @@ association:
   gate_max_dist: 1.0
   method: greedy
   birth_hits: 2
-  max_misses: 10
+  max_misses: 20
+  report_max_misses: 9
   birth_min_dist: 0.35
+  reacquire_dist: 0.8
   require_motion: true
   motion_grace: 3.0
   unproven_max_misses: 0

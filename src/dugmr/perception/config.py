@@ -149,10 +149,21 @@ class AssociationConfig:
     # n: consecutive hits that confirm a tentative track. 2 rather than 3: the static map and the motion
     # rule already keep furniture and wall fragments out of the reported tracks; 3 cost 2-3 % recall.
     birth_hits: int = 2
-    # m: consecutive misses that delete a confirmed track; 1 s of coasting at 10 Hz. 2 s gained 2 % recall
-    # and lost 3 % precision: a constant-velocity prediction walks through walls within 2 s.
-    max_misses: int = 10
+    # m: consecutive misses that delete a confirmed track: 2 s of coasting at 10 Hz, so that a person hidden
+    # behind another or a pillar is re-acquired under the same id (all scripted scenes, 64 slots: 1.5 s gave
+    # recall 0.94 and 9.7 ID switches per 100 person-seconds, 2.5 s 0.92 and 5.1; longer coasting keeps ids
+    # but re-acquires a prediction that has drifted, and costs recall in the crowd). A coasting track is reported only for its first
+    # ``report_max_misses`` misses: reporting 2 s of coasting lost 3 % precision on the procedural worlds
+    # (a constant-velocity prediction walks through walls), so the hidden remainder only keeps the id.
+    max_misses: int = 20
+    report_max_misses: int = 9
     birth_min_dist: float = 0.35  # m, no new track this close to an existing one (a split cluster)
+    # A confirmed, moving track that no cluster falls in the gate of takes the nearest unassigned cluster
+    # within this distance of its prediction, keeps its id and motion flag, and restarts from rest (position
+    # at the cluster, velocity 0 with the newborn's covariance). A person who stops dead from 1.2 m/s leaves
+    # the constant-velocity gate within two scans; before, a new track was born on them that never showed
+    # motion, so the standing person was dropped as furniture. 0 turns it off.
+    reacquire_dist: float = 0.8  # m
     # Static round furniture and box corners are pedestrian-sized and pedestrian-shaped: only motion, or
     # the static map's memory of persistent returns, tells them apart. With ``require_motion`` a confirmed
     # track is reported (``valid``) once it has shown motion, and before that ("unproven") only while its
@@ -180,6 +191,11 @@ class AssociationConfig:
             raise ConfigError(f"association.birth_hits={self.birth_hits} is outside the allowed range [1, 1000]")
         if not 1 <= self.max_misses <= 10000:
             raise ConfigError(f"association.max_misses={self.max_misses} is outside the allowed range [1, 10000]")
+        if not 0 <= self.report_max_misses <= 10000:
+            raise ConfigError(
+                f"association.report_max_misses={self.report_max_misses} is outside the allowed range [0, 10000]"
+            )
+        check_range("association.reacquire_dist", self.reacquire_dist, 0.0, 100.0)
         check_range("association.birth_min_dist", self.birth_min_dist, 0.0, 10.0)
         check_range("association.motion_grace", self.motion_grace, 0.0, 1e6)
         if not 0 <= self.unproven_max_misses <= 10000:
@@ -233,8 +249,11 @@ class StaticMapConfig:
 class TrackerConfig:
     """Everything :class:`dugmr.perception.transform.Tracker` needs."""
 
-    max_tracks: int = 16  # M, track slots per environment (tentative and confirmed share them)
-    max_clusters: int = 24  # kept clusters per scan passed to association (nearest first beyond that)
+    # M, track slots per environment (tentative and confirmed share them). 16 tracks and 24 clusters lost
+    # most of a crowd (the scripted crowd, 20-60 in view: recall 0.37); 64 and 64 hold it. Free slots cost
+    # the numba kernel little: it loops over the live tracks.
+    max_tracks: int = 64
+    max_clusters: int = 64  # kept clusters per scan passed to association (nearest first beyond that)
     num_beams: int = 360  # expected scan length (the simulator's lidar.num_beams)
     range_max: float = 8.0  # m, returns beyond this are invalid (the simulator's lidar.range_max)
     dt: float = 0.1  # s, prediction step; must equal the env's dt (checked when attached to an env)

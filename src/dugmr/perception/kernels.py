@@ -47,22 +47,23 @@ _F_NAMES = (
     "radius_min", "radius_max", "meas_std", "meas_std_per_m", "init_pos_std", "init_vel_std", "gate_chi2",
     "gate_max_dist", "birth_min_dist", "moving_dist", "moving_speed", "moving_chi2", "dt", "straight_min_width",
     "motion_grace", "fit_radius", "map_res", "map_fraction", "split_min_width", "split_max_width", "split_prom",
-    "split_window", "split_reach", "split_min_piece", "split_part", "split_round",
+    "split_window", "split_reach", "split_min_piece", "split_part", "split_round", "reacquire_dist",
 )
 _I_NAMES = (
     "max_gap_beams", "min_points", "max_points", "max_clusters", "birth_hits", "max_misses", "require_motion",
     "fit_iters", "map_on", "map_size", "map_keep", "map_persist", "map_gap", "unproven_max_misses",
+    "report_max_misses",
 )
 # Indices into the parameter vectors (module constants: numba folds them into the kernel).
 (_RANGE_MAX, _LAMBDA, _SIGMA_R, _MIN_BREAK, _MIN_WIDTH, _MAX_WIDTH, _STRAIGHT_ABS, _STRAIGHT_REL, _RADIUS_MIN,
  _RADIUS_MAX, _MEAS_STD, _MEAS_STD_PER_M, _INIT_POS_STD, _INIT_VEL_STD, _GATE_CHI2, _GATE_MAX_DIST,
  _BIRTH_MIN_DIST, _MOVING_DIST, _MOVING_SPEED, _MOVING_CHI2, _DT, _STRAIGHT_MIN_WIDTH, _MOTION_GRACE,
  _FIT_RADIUS, _MAP_RES, _MAP_FRACTION, _SPLIT_MIN_WIDTH, _SPLIT_MAX_WIDTH, _SPLIT_PROM, _SPLIT_WINDOW, _SPLIT_REACH,
- _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND) = range(
+ _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND, _REACQ_DIST) = range(
     len(_F_NAMES)
 )
 (_MAX_GAP, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS, _MAP_ON,
- _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MISSES) = range(
+ _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MISSES, _REPORT_MISSES) = range(
     len(_I_NAMES)
 )
 
@@ -82,7 +83,7 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "map_res": sm.resolution, "map_fraction": sm.fraction, "split_min_width": c.split_min_width,
         "split_max_width": c.split_max_width, "split_prom": c.split_prominence, "split_window": c.split_window,
         "split_reach": c.split_reach, "split_min_piece": c.split_min_piece, "split_part": c.split_part_width,
-        "split_round": c.split_round_ratio,
+        "split_round": c.split_round_ratio, "reacquire_dist": a.reacquire_dist,
     }
     iv = {
         "max_gap_beams": c.max_gap_beams, "min_points": c.min_points, "max_points": c.max_points,
@@ -90,6 +91,7 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "require_motion": int(a.require_motion), "fit_iters": c.fit_iters, "map_on": int(sm.enabled),
         "map_size": sm.size, "map_keep": round(sm.keep / cfg.dt), "map_persist": round(sm.persist / cfg.dt),
         "map_gap": round(sm.gap / cfg.dt), "unproven_max_misses": a.unproven_max_misses,
+        "report_max_misses": a.report_max_misses,
     }
     return (np.array([fv[n] for n in _F_NAMES], dtype=np.float64), np.array([iv[n] for n in _I_NAMES], dtype=np.int64))
 
@@ -420,6 +422,8 @@ if AVAILABLE:
         dt, grace = fp[_DT], fp[_MOTION_GRACE]
         birth_hits, max_miss, req_motion = ip[_BIRTH_HITS], ip[_MAX_MISSES], ip[_REQUIRE_MOTION]
         map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MISSES], fp[_MAP_FRACTION]
+        report_miss = ip[_REPORT_MISSES]
+        reacq_d = fp[_REACQ_DIST]
         tmp, cost, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a = sc
         if not active[b]:
             for k in range(kmax):
@@ -481,7 +485,7 @@ if AVAILABLE:
                     det = s00 * s11 - s01 * s10
                     d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
                     if d2 <= gate and math.sqrt(y0 * y0 + y1 * y1) <= gate_d:
-                        cost[ii, k] = d2
+                        cost[ii, k] = d2 + math.log(det)  # the pair's negative log-likelihood (step_torch)
             # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair.
             for i in range(m):
                 assign[i] = -1
@@ -502,13 +506,66 @@ if AVAILABLE:
                     cost[bi, k] = math.inf
                 for ii in range(na):
                     cost[ii, bk] = math.inf
+            # Re-acquisition (step_torch): confirmed, moving, unassigned tracks take the nearest unassigned
+            # cluster within reacq_d of their prediction, greedily; coded in assign as -2 - cluster.
+            for k in range(kmax):
+                used[k] = False
+            for i in range(m):
+                if assign[i] >= 0:
+                    used[assign[i]] = True
+            n2 = 0
+            for ii in range(na):
+                i = live[ii]
+                for k in range(nk):
+                    cost[ii, k] = math.inf
+                    if assign[i] < 0 and confirmed[b, i] and moving[b, i] and not used[k]:
+                        y0 = zx[k] - x[b, i, 0]
+                        y1 = zy[k] - x[b, i, 1]
+                        dd = math.sqrt(y0 * y0 + y1 * y1)
+                        if dd <= reacq_d:
+                            cost[ii, k] = dd
+                            n2 += 1
+            for _ in range(min(na, nk) if n2 > 0 else 0):
+                best = math.inf
+                bi = -1
+                bk = -1
+                for ii in range(na):
+                    for k in range(nk):
+                        if cost[ii, k] < best:
+                            best = cost[ii, k]
+                            bi = ii
+                            bk = k
+                if bi < 0:
+                    break
+                assign[live[bi]] = -2 - bk
+                for k in range(nk):
+                    cost[bi, k] = math.inf
+                for ii in range(na):
+                    cost[ii, bk] = math.inf
             # Update and life cycle.
             for k in range(kmax):
                 used[k] = False
             for i in range(m):
                 k = assign[i]
+                restart = k <= -2
+                if restart:
+                    k = -2 - k
                 matched = k >= 0
-                if matched:
+                if restart:
+                    used[k] = True
+                    var0 = rv[k] + init_pos * init_pos
+                    x[b, i, 0] = zx[k]
+                    x[b, i, 1] = zy[k]
+                    x[b, i, 2] = 0.0
+                    x[b, i, 3] = 0.0
+                    for r_ in range(4):
+                        for c_ in range(4):
+                            p[b, i, r_, c_] = 0.0
+                    p[b, i, 0, 0] = var0
+                    p[b, i, 1, 1] = var0
+                    p[b, i, 2, 2] = init_vel * init_vel
+                    p[b, i, 3, 3] = init_vel * init_vel
+                elif matched:
                     used[k] = True
                     pi = p[b, i]
                     s00 = pi[0, 0] + rv[k]
@@ -631,7 +688,10 @@ if AVAILABLE:
         syaw = math.sin(np.float64(pose[b, 2]))
         for i in range(m):
             young = age[b, i] * dt < grace and not static[b, i] and misses[b, i] <= unproven_miss
-            ok = alive[b, i] and confirmed[b, i] and (moving[b, i] or req_motion == 0 or young)
+            ok = (
+                alive[b, i] and confirmed[b, i] and misses[b, i] <= report_miss
+                and (moving[b, i] or req_motion == 0 or young)
+            )
             o_valid[b, i] = ok
             o_conf[b, i] = alive[b, i] and confirmed[b, i]
             if not ok:  # mean 0, covariance I, id -1 (the reference's empty slot)

@@ -229,9 +229,30 @@ def step_torch(
         & (d2 <= ac.gate_chi2)
         & (torch.linalg.vector_norm(y, dim=-1) <= ac.gate_max_dist)
     )
-    cost = torch.where(gated, d2, torch.full_like(d2, float("inf")))
+    # The cost is the negative log-likelihood of the pair, d2 + ln det S (up to a constant): by d2 alone a
+    # track coasting behind an occluder, its covariance grown, is "near" every cluster in reach and takes a
+    # newcomer's cluster from its tentative track (in the scripted crowd: recall 0.92 -> 0.85 with 2.5 s of
+    # coasting); ln det S charges it for its uncertainty.
+    det = s[..., 0, 0] * s[..., 1, 1] - s[..., 0, 1] * s[..., 1, 0]
+    cost = torch.where(gated, d2 + torch.log(det), torch.full_like(d2, float("inf")))
     assign = association.hungarian(cost) if ac.method == "hungarian" else association.greedy(cost)
     matched = assign >= 0  # [B, M]
+
+    # Re-acquisition: a confirmed, moving track outside every gate takes the nearest unassigned cluster
+    # within reacquire_dist of its prediction, keeps its id and restarts its motion from rest (a person who
+    # stopped or turned sharply leaves a constant-velocity gate within a scan or two).
+    used1 = torch.zeros(b, kc + 1, dtype=torch.bool, device=dev)
+    used1.scatter_(1, torch.where(matched, assign, torch.full_like(assign, kc)), True)
+    dist_pred = torch.linalg.vector_norm(y, dim=-1)  # [B, M, K]
+    cand2 = (
+        (alive & state.confirmed & state.moving & ~matched)[:, :, None]
+        & (clusters.valid & ~used1[:, :kc])[:, None, :]
+        & (dist_pred <= ac.reacquire_dist)
+    )
+    assign2 = association.greedy(torch.where(cand2, dist_pred, torch.full_like(dist_pred, float("inf"))))
+    restart = assign2 >= 0
+    assign = torch.where(restart, assign2, assign)
+    matched = matched | restart
 
     # Update the matched tracks.
     a_idx = assign.clamp_min(0)
@@ -240,6 +261,13 @@ def step_torch(
     x_u, p_u = kalman.update(x, p, z_m, r_m)
     x = torch.where(matched[..., None], x_u, x)
     p = torch.where(matched[..., None, None], p_u, p)
+    x_r = torch.cat([z_m, torch.zeros_like(z_m)], dim=-1)
+    p_r = torch.zeros_like(p)
+    var_r = rvar.gather(1, a_idx) + cfg.kalman.init_pos_std**2
+    p_r[..., 0, 0] = p_r[..., 1, 1] = var_r
+    p_r[..., 2, 2] = p_r[..., 3, 3] = cfg.kalman.init_vel_std**2
+    x = torch.where(restart[..., None], x_r, x)
+    p = torch.where(restart[..., None, None], p_r, p)
 
     # Life cycle.
     hits = state.hits + matched.to(torch.int64)
@@ -367,10 +395,11 @@ def _shows_motion(x: torch.Tensor, p: torch.Tensor, birth: torch.Tensor, cfg: Tr
 
 
 def reported(state: TrackState, cfg: TrackerConfig) -> torch.Tensor:
-    """[B, M] bool: the tracks handed to the observation stage: confirmed, and when motion is required,
+    """[B, M] bool: the tracks handed to the observation stage: confirmed, coasting for at most
+    ``report_max_misses`` scans, and when motion is required,
     moving, or (unproven) younger than ``motion_grace``, not on a static-looking cluster and not coasting for
     more than ``unproven_max_misses`` scans."""
-    ok = state.alive & state.confirmed
+    ok = state.alive & state.confirmed & (state.misses <= cfg.association.report_max_misses)
     if cfg.association.require_motion:
         ac = cfg.association
         young = state.age.to(torch.float64) * cfg.dt < ac.motion_grace

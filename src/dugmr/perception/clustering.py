@@ -95,6 +95,7 @@ def cluster_scan(
     max_clusters: int,
     tables: tuple[torch.Tensor, torch.Tensor] | None = None,
     flags: torch.Tensor | None = None,
+    split_flag_max: float = 1.0,
 ) -> Clusters:
     """Cluster a batch of scans and keep the pedestrian-like clusters (see the module docstring).
 
@@ -106,6 +107,8 @@ def cluster_scan(
         tables: ``beam_tables(R)`` to reuse.
         flags: optional [B, R] bool per beam (e.g. "in a persistent static-map cell"); each kept cluster
             reports the fraction of its returns flagged.
+        split_flag_max: a wide piece with more than this fraction of its returns flagged is not cut into
+            body-wide parts (static_map.fraction in the tracker: furniture is not a row of people).
 
     Returns:
         The kept clusters, padded to K slots.
@@ -136,7 +139,7 @@ def cluster_scan(
     first_valid = valid.to(torch.int8).argmax(dim=1)
     start = start | (no_start[:, None] & (torch.arange(r, device=dev)[None] == first_valid[:, None]))
 
-    start = _split_wide(start, valid, rng, px, py, cfg)
+    start = _split_wide(start, valid, rng, px, py, cfg, flags, split_flag_max)
 
     # 2. Read each scan from its first cluster start, label by cumulative starts.
     s0 = start.to(torch.int8).argmax(dim=1)  # [B]
@@ -227,7 +230,8 @@ def cluster_scan(
 
 
 def split_marks(  # noqa: ANN201
-    members, nm, rng, px, py, dphi, win, reach, prom, min_piece, max_width, part, round_ratio, marks,  # noqa: ANN001
+    members, nm, rng, px, py, flag, dphi, win, reach, prom, min_piece, max_width, part, round_ratio, flag_max,  # noqa: ANN001
+    marks,
 ):
     """Cuts of one wide cluster into people; returns their number, written in order to ``marks``.
 
@@ -240,7 +244,7 @@ def split_marks(  # noqa: ANN201
     2. A piece still wider than ``max_width`` (bodies that overlap too much for a junction to show, or a
        far group hit by a few noisy beams each) is cut into ``round(chord / part)`` (at least 2) parts of
        equal length along its chord, unless it bulges from its chord by ``round_ratio`` of the chord or
-       more (one large round object).
+       more (one large round object) or more than ``flag_max`` of its returns have ``flag`` set (static).
 
     A cut before member ``t`` is recorded as ``t``, the first member of the next piece. Plain Python on
     numpy arrays: the torch reference calls it as it is, the numba kernel compiles this same function.
@@ -289,13 +293,18 @@ def split_marks(  # noqa: ANN201
         w2 = ex * ex + ey * ey
         w = math.sqrt(w2)
         bend = 0.0
+        nf = 0
         if w > max_width:
             for t in range(lo + 1, hi - 1):
                 j = members[t]
                 bend = max(bend, abs((px[j] - px[ja]) * ey - (py[j] - py[ja]) * ex) / w)
+            for t in range(lo, hi):
+                if flag[members[t]]:
+                    nf += 1
         # One round object's arc bulges by up to half its chord (a semicircle); people abreast by a quarter
         # (two) or less: an arc that bulges more is furniture, a pillar, not a row of people.
-        if w > max_width and bend < round_ratio * w:
+        # Returns that persist in the static map are furniture or a box corner, never a row of people.
+        if w > max_width and bend < round_ratio * w and nf <= flag_max * (hi - lo):
             n = max(2, int(w / part + 0.5))
             prev = 0
             for t in range(lo + 1, hi):
@@ -315,7 +324,7 @@ def split_marks(  # noqa: ANN201
 
 def _split_wide(
     start: torch.Tensor, valid: torch.Tensor, rng: torch.Tensor, px: torch.Tensor, py: torch.Tensor,
-    cfg: ClusterConfig,
+    cfg: ClusterConfig, flags: torch.Tensor | None, flag_max: float,
 ) -> torch.Tensor:
     """``start`` [B, R] with the cuts of every wide cluster (chord in (split_min_width, split_max_width],
     a point count within the filters) added. Loops in Python over the few wide clusters, on the CPU."""
@@ -324,6 +333,7 @@ def _split_wide(
         return start
     st, va = start.cpu().numpy(), valid.cpu().numpy()
     rr, xx, yy = rng.cpu().numpy(), px.cpu().numpy(), py.cpu().numpy()
+    ff = (flags & valid).cpu().numpy() if flags is not None else np.zeros_like(va)
     out = st.copy()
     dphi = 2 * math.pi / r
     marks = [0] * r
@@ -344,9 +354,9 @@ def _split_wide(
             if not cfg.split_min_width < w <= cfg.split_max_width:
                 continue
             n = split_marks(
-                np.asarray(mem), nm, rr[e], xx[e], yy[e], dphi, cfg.split_window, cfg.split_reach,
+                np.asarray(mem), nm, rr[e], xx[e], yy[e], ff[e], dphi, cfg.split_window, cfg.split_reach,
                 cfg.split_prominence, cfg.split_min_piece, cfg.max_width, cfg.split_part_width,
-                cfg.split_round_ratio, marks,
+                cfg.split_round_ratio, flag_max, marks,
             )
             for i in range(n):
                 out[e, mem[marks[i]]] = True

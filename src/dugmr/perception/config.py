@@ -152,14 +152,15 @@ class AssociationConfig:
     # m: consecutive misses that delete a confirmed track: 2 s of coasting at 10 Hz, so that a person hidden
     # behind another or a pillar is re-acquired under the same id (all scripted scenes, 64 slots: 1.5 s gave
     # recall 0.94 and 9.7 ID switches per 100 person-seconds, 2.5 s 0.92 and 5.1; longer coasting keeps ids
-    # but re-acquires a prediction that has drifted, and costs recall in the crowd). A coasting track is reported only for its first
-    # ``report_max_misses`` misses: reporting 2 s of coasting lost 3 % precision on the procedural worlds
-    # (a constant-velocity prediction walks through walls), so the hidden remainder only keeps the id.
+    # but re-acquires a prediction that has drifted, and costs recall in the crowd). A coasting track is
+    # reported only for its first ``report_max_misses`` misses: reporting 2 s of coasting lost 3 % precision
+    # on the procedural worlds (a constant-velocity prediction walks through walls), so the hidden remainder
+    # only keeps the id.
     max_misses: int = 20
     report_max_misses: int = 9
     birth_min_dist: float = 0.35  # m, no new track this close to an existing one (a split cluster)
     # A confirmed, moving track that no cluster falls in the gate of takes the nearest unassigned cluster
-    # within this distance of its prediction, keeps its id and motion flag, and restarts from rest (position
+    # within this distance of its prediction (never a static-looking one), keeps its id and motion flag, and restarts from rest (position
     # at the cluster, velocity 0 with the newborn's covariance). A person who stops dead from 1.2 m/s leaves
     # the constant-velocity gate within two scans; before, a new track was born on them that never showed
     # motion, so the standing person was dropped as furniture. 0 turns it off.

@@ -224,6 +224,7 @@ if AVAILABLE:
         g, keep_steps, persist_steps, gap_steps = ip[_MAP_SIZE], ip[_MAP_KEEP], ip[_MAP_PERSIST], ip[_MAP_GAP]
         inv_res = 1.0 / fp[_MAP_RES]
         split_min, split_max = fp[_SPLIT_MIN_WIDTH], fp[_SPLIT_MAX_WIDTH]
+        split_fmax = fp[_MAP_FRACTION] if ip[_MAP_ON] != 0 else 1.0
         dphi = 2 * math.pi / r
         valid = wb[0]
         flag = wb[1]
@@ -340,8 +341,8 @@ if AVAILABLE:
             n_cut = 0
             if wide:  # a group's merged silhouettes: cut at the concave junctions (`order` is free here)
                 n_cut = _split_marks(
-                    members, nm, rng, px, py, dphi, fp[_SPLIT_WINDOW], fp[_SPLIT_REACH], fp[_SPLIT_PROM],
-                    fp[_SPLIT_MIN_PIECE], max_w, fp[_SPLIT_PART], fp[_SPLIT_ROUND], order,
+                    members, nm, rng, px, py, flag, dphi, fp[_SPLIT_WINDOW], fp[_SPLIT_REACH], fp[_SPLIT_PROM],
+                    fp[_SPLIT_MIN_PIECE], max_w, fp[_SPLIT_PART], fp[_SPLIT_ROUND], split_fmax, order,
                 )
             lo = 0
             for q in range(n_cut + 1):
@@ -518,7 +519,7 @@ if AVAILABLE:
                 i = live[ii]
                 for k in range(nk):
                     cost[ii, k] = math.inf
-                    if assign[i] < 0 and confirmed[b, i] and moving[b, i] and not used[k]:
+                    if assign[i] < 0 and confirmed[b, i] and moving[b, i] and not used[k] and not cst[k]:
                         y0 = zx[k] - x[b, i, 0]
                         y1 = zy[k] - x[b, i, 1]
                         dd = math.sqrt(y0 * y0 + y1 * y1)

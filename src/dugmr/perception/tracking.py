@@ -204,7 +204,8 @@ def step_torch(
     pose = odom[:, :3].to(torch.float64)
     tick, smap, persistent = update_static_map(state, scan, pose, cfg, model)
     clusters = cluster_scan(
-        scan, cfg.clustering, cfg.range_max, cfg.max_clusters, (model.cos, model.sin), flags=persistent
+        scan, cfg.clustering, cfg.range_max, cfg.max_clusters, (model.cos, model.sin), flags=persistent,
+        split_flag_max=cfg.static_map.fraction if cfg.static_map.enabled else 1.0,
     )
     cstat = clusters.valid & (clusters.flag_frac >= cfg.static_map.fraction)  # [B, K] static-looking
     if not cfg.static_map.enabled:
@@ -240,13 +241,14 @@ def step_torch(
 
     # Re-acquisition: a confirmed, moving track outside every gate takes the nearest unassigned cluster
     # within reacquire_dist of its prediction, keeps its id and restarts its motion from rest (a person who
-    # stopped or turned sharply leaves a constant-velocity gate within a scan or two).
+    # stopped or turned sharply leaves a constant-velocity gate within a scan or two). Never a static-looking
+    # cluster: a track that lost its person must not settle on furniture or a wall fragment and be reported.
     used1 = torch.zeros(b, kc + 1, dtype=torch.bool, device=dev)
     used1.scatter_(1, torch.where(matched, assign, torch.full_like(assign, kc)), True)
     dist_pred = torch.linalg.vector_norm(y, dim=-1)  # [B, M, K]
     cand2 = (
         (alive & state.confirmed & state.moving & ~matched)[:, :, None]
-        & (clusters.valid & ~used1[:, :kc])[:, None, :]
+        & (clusters.valid & ~used1[:, :kc] & ~cstat)[:, None, :]
         & (dist_pred <= ac.reacquire_dist)
     )
     assign2 = association.greedy(torch.where(cand2, dist_pred, torch.full_like(dist_pred, float("inf"))))

@@ -322,6 +322,19 @@ def split_marks(  # noqa: ANN201
     return cnt
 
 
+def _bends(
+    mem: list[int], xx: np.ndarray, yy: np.ndarray, ex: float, ey: float, w: float, cfg: ClusterConfig
+) -> bool:
+    """The cluster ``mem`` deviates from its chord by ``straight_abs`` (the kernel's arithmetic, so both
+    decide alike)."""
+    bend = 0.0
+    for j in mem:
+        qx, qy = xx[j] - xx[mem[0]], yy[j] - yy[mem[0]]
+        bend = max(bend, abs(qx * ey - qy * ex) / max(w, 1e-9))
+    # Only the absolute threshold: a far group, a few noisy beams per body, bends less than a near one.
+    return bend >= cfg.straight_abs
+
+
 def _split_wide(
     start: torch.Tensor, valid: torch.Tensor, rng: torch.Tensor, px: torch.Tensor, py: torch.Tensor,
     cfg: ClusterConfig, flags: torch.Tensor | None, flag_max: float,
@@ -353,6 +366,8 @@ def _split_wide(
             w = math.sqrt(ex * ex + ey * ey)
             if not cfg.split_min_width < w <= cfg.split_max_width:
                 continue
+            if not _bends(mem, xx[e], yy[e], ex, ey, w, cfg):
+                continue  # straight: a wall or a box face, nothing to cut (and the common case: skip it fast)
             n = split_marks(
                 np.asarray(mem), nm, rr[e], xx[e], yy[e], ff[e], dphi, cfg.split_window, cfg.split_reach,
                 cfg.split_prominence, cfg.split_min_piece, cfg.max_width, cfg.split_part_width,

@@ -160,10 +160,10 @@ class AssociationConfig:
     report_max_misses: int = 9
     birth_min_dist: float = 0.35  # m, no new track this close to an existing one (a split cluster)
     # A confirmed, moving track that no cluster falls in the gate of takes the nearest unassigned cluster
-    # within this distance of its prediction (never a static-looking one), keeps its id and motion flag, and restarts from rest (position
-    # at the cluster, velocity 0 with the newborn's covariance). A person who stops dead from 1.2 m/s leaves
-    # the constant-velocity gate within two scans; before, a new track was born on them that never showed
-    # motion, so the standing person was dropped as furniture. 0 turns it off.
+    # within this distance of its prediction (never a static-looking one), keeps its id and motion flag, and
+    # restarts from rest (position at the cluster, velocity 0 with the newborn's covariance). A person who
+    # stops dead from 1.2 m/s leaves the constant-velocity gate within two scans; before, a new track was
+    # born on them that never showed motion, so the standing person was dropped as furniture. 0: off.
     reacquire_dist: float = 0.8  # m
     # Static round furniture and box corners are pedestrian-sized and pedestrian-shaped: only motion, or
     # the static map's memory of persistent returns, tells them apart. With ``require_motion`` a confirmed

@@ -339,6 +339,14 @@ if AVAILABLE:
                     members[nm] = j
                     nm += 1
             n_cut = 0
+            if wide:  # straight (a wall, a box face): nothing to cut (clustering._bends)
+                ax = px[members[0]]
+                ay = py[members[0]]
+                bend = 0.0
+                for t in range(nm):
+                    j = members[t]
+                    bend = max(bend, abs((px[j] - ax) * ey - (py[j] - ay) * ex) / max(w, 1e-9))
+                wide = bend >= s_abs
             if wide:  # a group's merged silhouettes: cut at the concave junctions (`order` is free here)
                 n_cut = _split_marks(
                     members, nm, rng, px, py, flag, dphi, fp[_SPLIT_WINDOW], fp[_SPLIT_REACH], fp[_SPLIT_PROM],

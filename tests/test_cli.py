@@ -8,8 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -54,9 +52,8 @@ def test_unknown_stage_field_fails_loudly(tmp_path):
     assert not (tmp_path / "checkpoints").exists()  # nothing trained
 
 
-@pytest.mark.xfail(strict=True, reason="stage nodes are not validated yet (architecture issue, part 5)")
 def test_added_unknown_stage_field_fails_loudly(tmp_path):
-    # Added with Hydra's "+" the unknown field gets past Hydra; only the stage could refuse it, and none does.
+    # Added with Hydra's "+" the unknown field gets past Hydra; the stage's schema refuses it at dispatch.
     proc = _cli(
         tmp_path,
         "+stage.not_a_field=5",
@@ -66,10 +63,44 @@ def test_added_unknown_stage_field_fails_loudly(tmp_path):
         env={**os.environ, "WANDB_MODE": "disabled"},
     )
     assert proc.returncode != 0
-    assert "not_a_field" in proc.stderr
+    assert "stage.not_a_field" in proc.stderr
+    assert not (tmp_path / "demo.json").exists() and not (tmp_path / "episode.gif").exists()
 
 
 def test_env_out_of_range_fails_loudly(tmp_path):
     proc = _cli(tmp_path, "env.robot.radius=-1")
     assert proc.returncode != 0
     assert "robot.radius" in proc.stderr
+
+
+# --- user errors: one message, exit status 2, no traceback (unless HYDRA_FULL_ERROR=1) -----------------
+
+
+def _user_error(proc, *needles):
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-3000:])
+    assert "Traceback" not in proc.stderr and "Traceback" not in proc.stdout
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("dugmr: error: "), proc.stderr
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+
+
+def test_out_of_range_config_is_one_message_and_exit_2(tmp_path):
+    env = {**os.environ, "WANDB_MODE": "disabled", "HYDRA_FULL_ERROR": "0"}
+    _user_error(_cli(tmp_path, "env.dt=0", env=env), "env.dt", "(0.0, 1.0]")
+    # with HYDRA_FULL_ERROR=1 the same error shows its traceback
+    full = _cli(tmp_path, "env.dt=0", env={**env, "HYDRA_FULL_ERROR": "1"})
+    assert full.returncode != 0 and "Traceback" in full.stderr and "ConfigError" in full.stderr
+
+
+def test_missing_or_damaged_checkpoint_is_one_message_and_exit_2(tmp_path):
+    env = {**os.environ, "WANDB_MODE": "disabled", "HYDRA_FULL_ERROR": "0"}
+    missing = tmp_path / "nope.pt"
+    _user_error(
+        _cli(tmp_path, "stage=evaluate", "controller=policy", f"controller.checkpoint={missing}", env=env), str(missing)
+    )
+    damaged = tmp_path / "damaged.pt"
+    damaged.write_bytes((ROOT / "checkpoints" / "dugm" / "nominal.pt").read_bytes()[:5000])
+    _user_error(
+        _cli(tmp_path, "stage=evaluate", "controller=policy", f"controller.checkpoint={damaged}", env=env), str(damaged)
+    )

@@ -42,6 +42,7 @@ ppo:                                  # as the nominal stage except where noted 
   entropy_coef: 0.001
   critic_coef: 0.5
   loss_critic_type: l2
+  clip_value: null                    # value clipping (ClipPPOLoss clip_value); null = off
   epochs: 4
   minibatch_size: 256
   max_grad_norm: 0.5
@@ -51,7 +52,7 @@ ppo:                                  # as the nominal stage except where noted 
 eval:
   every: 20                           # updates between validations of the switching controller
   episodes: 64                        # the nominal stage's fixed procedural validation tasks
-  seed: 10007
+  seed: ${validation_seed}            # the nominal stage's validation set (conf/config.yaml)
   max_steps: ${env.max_steps}
   baseline: true                      # also validate the nominal policy alone once, at the start
   final: true

@@ -10,12 +10,18 @@ The noise values were tuned with ``scripts/eval_tracking.py`` until the normaliz
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from dugmr.config import ConfigError, check_range, from_dict
+
+# TrackerConfig fields that describe the sensor and the control step, not the tracker: make_env fills them in
+# from the env it attaches the tracker to (dugmr.envs.make_tracker), so conf/perception/ does not set them and
+# a config that does must agree with the env. They keep their defaults here for a tracker built by hand.
+ENV_FIELDS = ("num_beams", "range_max", "dt")
 
 
 @dataclass
@@ -188,6 +194,10 @@ class AssociationConfig:
         check_range("association.gate_max_dist", self.gate_max_dist, 0.0, 100.0, lo_open=True)
         if self.method not in ("greedy", "hungarian"):
             raise ConfigError(f"association.method={self.method!r} must be one of greedy, hungarian")
+        if self.method == "hungarian" and importlib.util.find_spec("scipy") is None:
+            raise ConfigError(
+                "association.method='hungarian' needs scipy, which is not installed: pip install 'dugmr[hungarian]'"
+            )
         if not 1 <= self.birth_hits <= 1000:
             raise ConfigError(f"association.birth_hits={self.birth_hits} is outside the allowed range [1, 1000]")
         if not 1 <= self.max_misses <= 10000:
@@ -260,11 +270,12 @@ class TrackerConfig:
     dt: float = 0.1  # s, prediction step; must equal the env's dt (checked when attached to an env)
     # "auto" = numba on CPU when installed; "torch" = the pure-torch reference (any device).
     backend: Literal["auto", "torch", "numba"] = "auto"
-    # Track each environment's scan on a second core while the simulator ray-casts the next ones
-    # (dugmr.perception.overlap): the same results, bit for bit. Used only where it can be (numba
-    # backend, serial kernels, 2 CPUs and 2 numba threads, the tracker reading the simulator's scan).
-    # Set False when every core is taken already, e.g. one env per core in a multi-process collector.
-    overlap: bool = True
+    # Optional: track each environment's scan on a second core while the simulator ray-casts the next ones
+    # (dugmr.perception.overlap): the same results, bit for bit. Off by default: it pays only where a second
+    # core is idle (7-8 % of env-only throughput on the development VM, less than nothing on a busy one);
+    # `python -m dugmr.speed.tracker_overhead 64` tells whether it pays here. Used only where it can
+    # be (numba backend, serial kernels, 2 CPUs and 2 numba threads, the tracker reading the simulator's scan).
+    overlap: bool = False
     clustering: ClusterConfig = field(default_factory=ClusterConfig)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     association: AssociationConfig = field(default_factory=AssociationConfig)

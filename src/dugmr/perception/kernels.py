@@ -13,9 +13,8 @@ result is the serial one bit for bit.
 
 The state arrays (numpy views of :class:`~dugmr.perception.tracking.TrackState`) are updated in place.
 
-The end of the module holds the kernels of the overlapped tracker (:mod:`dugmr.perception.overlap`): a
-helper thread's loop and the main thread's side, which run :func:`_step_env` on scan rows as the
-simulator publishes them.
+The optional overlapped tracker (:mod:`dugmr.perception.overlap`) runs :func:`_step_env` on a helper thread;
+its kernels live in that subpackage, cached with this file among their dependencies.
 """
 
 from __future__ import annotations
@@ -26,8 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from dugmr import _atomics
-from dugmr._numba import run_chunked
+from dugmr._numba import pack_params, run_chunked
 from dugmr.perception import clustering
 
 if TYPE_CHECKING:
@@ -54,16 +52,17 @@ _I_NAMES = (
     "fit_iters", "map_on", "map_size", "map_keep", "map_persist", "map_gap", "unproven_max_misses",
     "report_max_misses",
 )
-# Indices into the parameter vectors (module constants: numba folds them into the kernel).
+# Indices into the parameter vectors, each the upper-case name of its slot (module constants: numba folds them
+# into the kernel; tests/test_kernel_params.py checks them against the names).
 (_RANGE_MAX, _LAMBDA, _SIGMA_R, _MIN_BREAK, _MIN_WIDTH, _MAX_WIDTH, _STRAIGHT_ABS, _STRAIGHT_REL, _RADIUS_MIN,
  _RADIUS_MAX, _MEAS_STD, _MEAS_STD_PER_M, _INIT_POS_STD, _INIT_VEL_STD, _GATE_CHI2, _GATE_MAX_DIST,
  _BIRTH_MIN_DIST, _MOVING_DIST, _MOVING_SPEED, _MOVING_CHI2, _DT, _STRAIGHT_MIN_WIDTH, _MOTION_GRACE,
  _FIT_RADIUS, _MAP_RES, _MAP_FRACTION, _SPLIT_MIN_WIDTH, _SPLIT_MAX_WIDTH, _SPLIT_PROM, _SPLIT_WINDOW, _SPLIT_REACH,
- _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND, _REACQ_DIST) = range(
+ _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND, _REACQUIRE_DIST) = range(
     len(_F_NAMES)
 )
-(_MAX_GAP, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS, _MAP_ON,
- _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MISSES, _REPORT_MISSES) = range(
+(_MAX_GAP_BEAMS, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS,
+ _MAP_ON, _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MAX_MISSES, _REPORT_MAX_MISSES) = range(
     len(_I_NAMES)
 )
 
@@ -93,7 +92,8 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "map_gap": round(sm.gap / cfg.dt), "unproven_max_misses": a.unproven_max_misses,
         "report_max_misses": a.report_max_misses,
     }
-    return (np.array([fv[n] for n in _F_NAMES], dtype=np.float64), np.array([iv[n] for n in _I_NAMES], dtype=np.int64))
+    fp = pack_params(_F_NAMES, fv, "tracker params (float)")
+    return fp, pack_params(_I_NAMES, iv, "tracker params (int)", np.int64)
 
 
 # Added to cell coordinates before truncation so that truncation is floor() (the tracking module's constant).
@@ -220,7 +220,7 @@ if AVAILABLE:
         min_w, max_w, s_abs, s_rel = fp[_MIN_WIDTH], fp[_MAX_WIDTH], fp[_STRAIGHT_ABS], fp[_STRAIGHT_REL]
         rad_min, rad_max, s_minw = fp[_RADIUS_MIN], fp[_RADIUS_MAX], fp[_STRAIGHT_MIN_WIDTH]
         rho, fit_iters = fp[_FIT_RADIUS], ip[_FIT_ITERS]
-        max_gap, min_pts, max_pts, kmax = ip[_MAX_GAP], ip[_MIN_POINTS], ip[_MAX_POINTS], ip[_MAX_CLUSTERS]
+        max_gap, min_pts, max_pts, kmax = ip[_MAX_GAP_BEAMS], ip[_MIN_POINTS], ip[_MAX_POINTS], ip[_MAX_CLUSTERS]
         g, keep_steps, persist_steps, gap_steps = ip[_MAP_SIZE], ip[_MAP_KEEP], ip[_MAP_PERSIST], ip[_MAP_GAP]
         inv_res = 1.0 / fp[_MAP_RES]
         split_min, split_max = fp[_SPLIT_MIN_WIDTH], fp[_SPLIT_MAX_WIDTH]
@@ -430,9 +430,9 @@ if AVAILABLE:
         mov_d, mov_v, mov_chi2 = fp[_MOVING_DIST], fp[_MOVING_SPEED], fp[_MOVING_CHI2]
         dt, grace = fp[_DT], fp[_MOTION_GRACE]
         birth_hits, max_miss, req_motion = ip[_BIRTH_HITS], ip[_MAX_MISSES], ip[_REQUIRE_MOTION]
-        map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MISSES], fp[_MAP_FRACTION]
-        report_miss = ip[_REPORT_MISSES]
-        reacq_d = fp[_REACQ_DIST]
+        map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MAX_MISSES], fp[_MAP_FRACTION]
+        report_miss = ip[_REPORT_MAX_MISSES]
+        reacq_d = fp[_REACQUIRE_DIST]
         tmp, cost, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a = sc
         if not active[b]:
             for k in range(kmax):
@@ -923,194 +923,3 @@ def _ONES(b: int) -> np.ndarray:  # noqa: N802 - a cached constant
     if b not in _ONES_CACHE:
         _ONES_CACHE[b] = np.ones(b, dtype=np.bool_)
     return _ONES_CACHE[b]
-
-
-# --- The overlapped tracker (dugmr.perception.overlap) ---------------------------------------------------
-# These kernels live here, beside _step_env, because numba's cache checks only the source file of the
-# function it loads: a caller in another file would keep running a stale _step_env after an edit here.
-
-# Control block: one int64 per 64-byte line, so that the two threads' counters do not share a cache line.
-_EPOCH, _PROGRESS, _NEXT, _DONE, _STOP, _SLEEPING, _CANCEL, _BEGIN, _PERIOD, _AT, _TS = (8 * i for i in range(11))
-# This step's arrays, by address (one line, written by the main thread before a step opens).
-_SCAN_AT, _FLOATS_AT, _INTS_AT, _BOOLS_AT = _AT, _AT + 1, _AT + 2, _AT + 3
-_CTL_SIZE = 88
-# The helper's wait between steps: it naps on futex timeouts of at most _NAP_US until _MARGIN_US before the
-# next step is due (from the shortest recent step period), then spins up to _WINDOW_US past due, then polls
-# with naps; after _IDLE_US without a step it sleeps until woken. So the main thread almost never pays for
-# a wake-up (a futex wake of a sleeping thread cost the waker ~20 us, with ~60 us latency, by ad-hoc timers on the
-# development VM), and a late helper joins the step within about a nap.
-_MARGIN_US, _WINDOW_US, _NAP_US, _IDLE_US = 150, 300, 200, 20000
-_NAP, _IDLE = 1, 2  # values of ctl[_SLEEPING]
-_SPIN_LIMIT = 1 << 24  # pause instructions (~0.1-1 s) between checks that the helper thread lives
-
-if AVAILABLE and _atomics.FUTEX_AVAILABLE:
-    from numba import carray
-
-    from dugmr._atomics import (
-        address_to_voidptr,
-        atomic_add,
-        atomic_load,
-        atomic_store,
-        cpu_relax,
-        futex_wait,
-        futex_wake,
-        monotonic_ns,
-    )
-
-    @njit(nogil=True, cache=True)
-    def _drain(  # pragma: no cover - compiled
-        ctl, sc,
-        cos, sin, factors, pose, active, fmat, qmat, fp, ip,
-        x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
-        smap, c_x, c_y, c_rng, c_frac, c_valid,
-    ):
-        """Claim environments until none is left; track each once its scan row is published. A claimed
-        row that is never published (the step was cancelled) is skipped. Returns the environments done."""
-        n = alive.shape[0]
-        count = 0
-        while True:
-            b = atomic_add(ctl, _NEXT, 1)
-            if b >= n:
-                return count
-            ready = True
-            while atomic_load(ctl, _PROGRESS) <= b:
-                if atomic_load(ctl, _CANCEL) != 0:
-                    ready = False
-                    break
-                cpu_relax()
-            if ready:
-                # This step's scan and outputs: fresh arrays, by address (written before the epoch moved).
-                # Read for each environment: the last claim of a drain can belong to the next step already.
-                m = alive.shape[1]
-                nm = n * m
-                f32 = np.float32
-                scan = carray(address_to_voidptr(ctl[_SCAN_AT]), (n, cos.shape[0]), f32)
-                fa, ia, va = ctl[_FLOATS_AT], ctl[_INTS_AT], ctl[_BOOLS_AT]  # the blocks of output_blocks
-                _step_env(
-                    b, sc,
-                    scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
-                    x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
-                    smap, c_x, c_y, c_rng, c_frac, c_valid,
-                    carray(address_to_voidptr(fa + 4 * _F_MEAN * nm), (n, m, 4), f32),
-                    carray(address_to_voidptr(fa + 4 * _F_COV * nm), (n, m, 4, 4), f32),
-                    carray(address_to_voidptr(va), (n, m), np.bool_),
-                    carray(address_to_voidptr(ia), (n, m), np.int64),
-                    carray(address_to_voidptr(fa + 4 * _F_AGE * nm), (n, m), f32),
-                    carray(address_to_voidptr(ia + 8 * nm), (n, m), np.int64),
-                    carray(address_to_voidptr(va + nm), (n, m), np.bool_),
-                    carray(address_to_voidptr(fa + 4 * _F_ODOM * nm), (n, m, 4), f32),
-                )
-            atomic_add(ctl, _DONE, 1)
-            count += 1
-
-    @njit(nogil=True, cache=True)
-    def _helper_loop(  # pragma: no cover - compiled
-        ctl, addr,
-        cos, sin, factors, pose, active, fmat, qmat, fp, ip,
-        x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
-        smap, c_x, c_y, c_rng, c_frac, c_valid,
-    ):
-        """The helper thread: sleep until the epoch moves, drain that step, repeat until ``_STOP``."""
-        sc = scratch(alive.shape[1], c_valid.shape[1], cos.shape[0])
-        seen = atomic_load(ctl, _EPOCH)
-        tpu = 1000  # monotonic_ns ticks per microsecond
-        ts = addr + 8 * _TS  # the nap's struct timespec lives in ctl
-        while True:
-            # (_STOP is checked too: a stop posted before this thread first read the epoch is not missed.)
-            while atomic_load(ctl, _EPOCH) == seen and atomic_load(ctl, _STOP) == 0:
-                now = monotonic_ns()
-                period = atomic_load(ctl, _PERIOD)
-                begun = atomic_load(ctl, _BEGIN)
-                due = begun + period
-                if period > 0 and now < due - _MARGIN_US * tpu:  # early: nap towards the next step
-                    nap = min((due - _MARGIN_US * tpu - now) // tpu, _NAP_US)
-                elif period > 0 and now < due + _WINDOW_US * tpu:  # the step is due: spin
-                    cpu_relax()
-                    continue
-                elif now < begun + _IDLE_US * tpu:  # a slow step: poll with short naps
-                    nap = _NAP_US
-                else:
-                    nap = 0
-                if nap > 0:
-                    ctl[_TS] = 0
-                    ctl[_TS + 1] = nap * 1000
-                    atomic_store(ctl, _SLEEPING, _NAP)
-                    if atomic_load(ctl, _EPOCH) == seen:
-                        futex_wait(addr, seen & 0xFFFFFFFF, ts)
-                else:  # no step for a while: sleep until the main thread wakes us
-                    atomic_store(ctl, _SLEEPING, _IDLE)
-                    if atomic_load(ctl, _EPOCH) == seen:  # re-checked after the flag: no lost wake
-                        futex_wait(addr, seen & 0xFFFFFFFF, 0)
-                atomic_store(ctl, _SLEEPING, 0)
-            if atomic_load(ctl, _STOP) != 0:
-                return
-            seen = atomic_load(ctl, _EPOCH)
-            _drain(
-                ctl, sc,
-                cos, sin, factors, pose, active, fmat, qmat, fp, ip,
-                x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, next_id, tick,
-                smap, c_x, c_y, c_rng, c_frac, c_valid,
-            )
-
-    @njit(nogil=True, cache=True)
-    def _post(ctl, addr, scan, floats, ints, bools):  # pragma: no cover - compiled
-        """Open a step: this step's arrays, the period estimate, counters to zero (progress first: a claim
-        made now must wait for the new rows), a new epoch, and a wake-up only if the helper sleeps without
-        a timeout."""
-        ctl[_SCAN_AT] = scan.ctypes.data
-        ctl[_FLOATS_AT] = floats.ctypes.data
-        ctl[_INTS_AT] = ints.ctypes.data
-        ctl[_BOOLS_AT] = bools.ctypes.data
-        now = monotonic_ns()
-        last = ctl[_BEGIN]
-        if last > 0:
-            gap = now - last
-            period = ctl[_PERIOD]
-            # The shortest recent gap, drifting up 1.5 % a step: the helper must be awake for the fast steps
-            # (a longer one, e.g. with resets or after a pause, only costs it a longer spin).
-            if period == 0 or gap < period:
-                period = gap
-            else:
-                period = min(period + period // 64, gap)
-            atomic_store(ctl, _PERIOD, period)
-        atomic_store(ctl, _BEGIN, now)
-        atomic_store(ctl, _PROGRESS, 0)
-        atomic_store(ctl, _CANCEL, 0)
-        atomic_store(ctl, _DONE, 0)
-        atomic_store(ctl, _NEXT, 0)
-        atomic_add(ctl, _EPOCH, 1)
-        if atomic_load(ctl, _SLEEPING) == _IDLE:
-            futex_wake(addr)
-
-    @njit(nogil=True, cache=True)
-    def _stop(ctl, addr):  # pragma: no cover - compiled
-        atomic_store(ctl, _STOP, 1)
-        atomic_add(ctl, _EPOCH, 1)
-        futex_wake(addr)
-
-    @njit(nogil=True, cache=True)
-    def _cancel(ctl):  # pragma: no cover - compiled
-        """Rows not published by now never will be: claims waiting for them give up."""
-        atomic_store(ctl, _CANCEL, 1)
-
-    @njit(nogil=True, cache=True)
-    def _wait_done(ctl, n):  # pragma: no cover - compiled
-        """After the main thread's drain every environment is claimed: wait for the helper's last one.
-        False if the helper made no progress for ``_SPIN_LIMIT`` spins."""
-        spins = 0
-        last = -1
-        while True:
-            done = atomic_load(ctl, _DONE)
-            if done >= n:
-                return True
-            if done != last:
-                last = done
-                spins = 0
-            spins += 1
-            if spins > _SPIN_LIMIT:
-                return False
-            cpu_relax()
-
-    OVERLAP_AVAILABLE = True
-else:  # pragma: no cover - numba or the futex missing
-    OVERLAP_AVAILABLE = False

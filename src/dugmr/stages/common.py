@@ -1,7 +1,7 @@
 """Helpers every learning stage shares: run directory and resume, config hash, RNG state, time split,
 progress bar, validation evaluation and the learning-curve figure.
 
-The stage functions themselves stay top to bottom (``stages/nominal_ppo.py``); nothing here owns a loop.
+Nothing here owns a loop: the PPO loop, its loss and epochs are ``stages/ppo_loop.py``.
 Checkpoints (atomic save, checked load) and the loaders of the stages' artifacts are in ``dugmr/artifacts.py``.
 """
 
@@ -21,7 +21,6 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -42,9 +41,23 @@ def config_hash(
 
     Two runs with the same hash produce observations of the same meaning and networks of the same shape; a
     stage that loads another's artifact compares this hash.
+
+    The tracker's ``num_beams``, ``range_max`` and ``dt`` are the env's (``perception.config.ENV_FIELDS``):
+    ``conf/perception/`` no longer sets them, and the perception part is hashed with the env's values under
+    those names, whether or not the config has them. That is the form the hash had when the YAML copied them
+    (the committed ``checkpoints/`` store it), and a stray ``perception.dt`` cannot change the hash.
     """
     c = resolved(cfg)
     part = {k: c.get(k) for k in keys if c.get(k) is not None}
+    env, perception = c.get("env"), part.get("perception")
+    if isinstance(perception, dict) and isinstance(env, dict) and isinstance(env.get("lidar"), dict):
+        lidar = env["lidar"]
+        part["perception"] = {
+            **perception,
+            "num_beams": lidar.get("num_beams"),
+            "range_max": lidar.get("range_max"),
+            "dt": env.get("dt"),
+        }
     return hashlib.sha256(json.dumps(part, sort_keys=True).encode()).hexdigest()
 
 
@@ -187,35 +200,62 @@ def instrument_env(env: EnvBase, timers: Timers) -> None:
 
 
 class Progress:
-    """Terminal progress bar: frames, frames/s, recent SR/CR, ETA (tqdm; one line per interval off a TTY)."""
+    """Training progress: frames, frames/s, recent SR/CR, ETA.
+
+    On a terminal a tqdm bar redrawn in place; off a terminal (a log file, a pipe, a Slurm job) no carriage-return
+    redraws: one plain line per ``interval_s`` seconds, the first update's and the last one's.
+    """
 
     def __init__(self, total: int, initial: int = 0, enabled: bool = True, interval_s: float = 30.0) -> None:
-        from tqdm import tqdm
+        self.total, self.frames, self.enabled, self.interval_s = int(total), int(initial), enabled, interval_s
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
 
-        tty = sys.stderr.isatty()
-        self.bar = tqdm(
-            total=total,
-            initial=initial,
-            unit="f",
-            unit_scale=True,
-            disable=not enabled,
-            dynamic_ncols=True,
-            mininterval=0.5 if tty else interval_s,
-            smoothing=0.1,
-            file=sys.stderr,
-        )
+            self.bar = tqdm(
+                total=total,
+                initial=initial,
+                unit="f",
+                unit_scale=True,
+                dynamic_ncols=True,
+                mininterval=0.5,
+                smoothing=0.1,
+                file=sys.stderr,
+            )
+        self._start = (time.monotonic(), int(initial))
+        self._last_line = float("-inf")
 
     def update(self, frames: int, **postfix: Any) -> None:
-        self.bar.set_postfix(
-            {k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in postfix.items()}, refresh=False
-        )
-        self.bar.update(frames)
+        shown = {k: (f"{v:.2f}" if isinstance(v, float) else v) for k, v in postfix.items()}
+        self.frames += int(frames)
+        if self.bar is not None:
+            self.bar.set_postfix(shown, refresh=False)
+            self.bar.update(frames)
+            return
+        now = time.monotonic()
+        if self.enabled and (now - self._last_line >= self.interval_s or self.frames >= self.total):
+            self._last_line = now
+            print(self.line(now, shown), file=sys.stderr, flush=True)
+
+    def line(self, now: float, shown: Mapping[str, Any]) -> str:
+        """``frames/total (pct) rate ETA key=value ...`` for the log."""
+        t0, f0 = self._start
+        rate = (self.frames - f0) / max(now - t0, 1e-9)
+        left = max(self.total - self.frames, 0)
+        eta = time.strftime("%H:%M:%S", time.gmtime(left / rate)) if rate > 0 and left / rate < 86400 * 365 else "?"
+        pct = 100.0 * self.frames / max(self.total, 1)
+        extra = " ".join(f"{k}={v}" for k, v in shown.items())
+        return f"progress: {self.frames}/{self.total} frames ({pct:.0f}%), {rate:.0f} f/s, ETA {eta} {extra}".rstrip()
 
     def write(self, text: str) -> None:
-        self.bar.write(text, file=sys.stderr)
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 # --- validation ---------------------------------------------------------------------------------------
@@ -289,53 +329,6 @@ def outcome_summary(outcome: torch.Tensor, speed_sum: torch.Tensor, steps: torch
         "eval/episode_steps": float(steps.mean()),
         "eval/episodes": float(outcome.numel()),
     }
-
-
-# --- PPO update ---------------------------------------------------------------------------------------
-
-LOSS_LOGS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx")
-
-
-def ppo_epochs(
-    loss_module: Any,
-    actor: TensorDictModuleBase,
-    critic: TensorDictModuleBase,
-    batch: TensorDictBase,
-    ppo: Mapping[str, Any],
-    optim: torch.optim.Optimizer,
-    generator: torch.Generator,
-) -> dict[str, float]:
-    """``ppo.epochs`` passes of shuffled minibatches (``ppo.minibatch_size``) of ``batch`` [N] through a
-    ``ClipPPOLoss``; the mean of each logged loss term and of both gradient norms over the Adam steps (keys
-    without the ``loss/`` prefix). ``batch`` may be ``[B, T]``; only the keys the loss reads are copied.
-
-    The gradients are clipped per network (``ppo.max_grad_norm``): one joint norm would let the critic's
-    larger gradient shrink the actor's.
-    """
-    tk = loss_module.tensor_keys
-    keys = [*actor.in_keys, *critic.in_keys, tk.action, tk.sample_log_prob, tk.advantage, tk.value_target, tk.value]
-    data = batch.select(*dict.fromkeys(keys)).reshape(-1)  # [B, T] -> [N]; minibatches copy only these keys
-    actor_params, critic_params = list(actor.parameters()), list(critic.parameters())
-    max_grad_norm, minibatch_size = float(ppo["max_grad_norm"]), int(ppo["minibatch_size"])
-    n = int(data.batch_size[0])
-    sums: dict[str, float] = {}
-    steps = 0
-    for _ in range(int(ppo["epochs"])):
-        for idx in torch.randperm(n, generator=generator).split(minibatch_size):
-            out = loss_module(data[idx])
-            loss = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", torch.zeros(()))
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            actor_norm = torch.nn.utils.clip_grad_norm_(actor_params, max_grad_norm)
-            critic_norm = torch.nn.utils.clip_grad_norm_(critic_params, max_grad_norm)
-            optim.step()
-            for k in LOSS_LOGS:
-                if k in out.keys():
-                    sums[k] = sums.get(k, 0.0) + float(out[k].detach().mean())
-            sums["grad_norm_actor"] = sums.get("grad_norm_actor", 0.0) + float(actor_norm)
-            sums["grad_norm_critic"] = sums.get("grad_norm_critic", 0.0) + float(critic_norm)
-            steps += 1
-    return {k: v / max(steps, 1) for k, v in sums.items()}
 
 
 # --- learning curve -----------------------------------------------------------------------------------

@@ -45,6 +45,7 @@ from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict, TensorDictBase
 
+from dugmr.artifacts import load_checkpoint
 from dugmr.benchmark import trajectories as traj_io
 from dugmr.benchmark.machine import machine_info
 from dugmr.benchmark.metrics import NEAR_PED_DISTANCE, EpisodeMetrics, summarize
@@ -52,6 +53,7 @@ from dugmr.benchmark.trajectories import TrajectoryRecorder
 from dugmr.control.base import PolicyController
 from dugmr.control.factory import make_controller
 from dugmr.envs import make_env
+from dugmr.errors import MissingFileError
 from dugmr.sim.planner import planned_path_length
 from dugmr.sim.robot import command_to_action
 from dugmr.sim.worlds import WorldSpec
@@ -69,7 +71,7 @@ def resolve_world_file(name: str) -> Path:
     packaged = Path(__file__).resolve().parent.parent / "worlds" / path.name
     if packaged.exists():
         return packaged
-    raise FileNotFoundError(f"benchmark.world_file={name}: not found (nor in {packaged.parent})")
+    raise MissingFileError(f"benchmark.world_file={name}: not found (nor in {packaged.parent})")
 
 
 def select_tasks(bm: DictConfig | dict) -> list[dict[str, Any]]:
@@ -154,7 +156,7 @@ def env_requirements(cls: type, node: DictConfig, cfg: DictConfig) -> dict[str, 
     }
     if _is_policy(cls):
         path = policy_checkpoint(node)
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        ckpt = load_checkpoint(path)
         obs = str(ckpt.get("observation") or "none")
         req["observation"] = obs
         saved = None
@@ -180,7 +182,7 @@ def policy_checkpoint(node: DictConfig) -> Path:
         raise ValueError("controller=policy needs controller.checkpoint=<path to nominal.pt>")
     path = Path(str(path))
     if not path.is_file():
-        raise FileNotFoundError(f"controller.checkpoint={path}: no such file (train one with stage=nominal)")
+        raise MissingFileError(f"controller.checkpoint={path}: no such file (train one with stage=nominal)")
     return path
 
 
@@ -300,7 +302,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     run_dir = Path(str(cfg.run_dir))
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-    torch.set_num_threads(int(st.get("num_threads", 2)))
+    torch.set_num_threads(int(st.num_threads))
     seed_everything(int(cfg.seed))
 
     req = env_requirements(cls, node, cfg)
@@ -311,6 +313,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         collision_distance=float(bm.collision_distance),
         world_file=str(resolve_world_file(str(bm.world_file))) if world_tasks else None,
     )
+    if bm.get("pedestrians"):  # the benchmark's pedestrian condition (modes, perception of the robot) over env's
+        merged = OmegaConf.merge(OmegaConf.create(env_cfg.get("pedestrians", {})), bm.pedestrians)
+        env_cfg["pedestrians"] = OmegaConf.to_container(merged, resolve=True)
     size = len(tasks) if size is None else int(size)
     chunks = [tasks[i : i + size] for i in range(0, len(tasks), size)]
     method = method_name(node, req["observation"])
@@ -321,8 +326,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     )
 
     records: list[dict[str, Any]] = []
-    save_traj = bool(st.get("save_trajectories", True))
-    stride = int(st.get("trajectory_stride", 5))
+    save_traj = bool(st.save_trajectories)
+    stride = int(st.trajectory_stride)
     parts: list[dict[str, Any]] | None = [] if save_traj else None
     part_records: list[dict[str, Any]] = []
     t0 = time.perf_counter()
@@ -350,9 +355,9 @@ def run(cfg: DictConfig) -> dict[str, Any]:
                 seed,
                 int(bm.max_steps) + 1,
                 world_tasks,
-                progress_every=int(st.get("progress_every", 0)) if st.get("progress", True) else 0,
+                progress_every=int(st.progress_every) if st.progress else 0,
                 label=f" [seed {eval_seed}, batch {j + 1}/{len(chunks)}]",
-                near_ped_distance=float(st.get("near_ped_distance", NEAR_PED_DISTANCE)),
+                near_ped_distance=float(st.near_ped_distance),
                 trajectories=traj,
                 trajectory_stride=stride,
                 world_seed=None if world_tasks else int(bm.world_seed),

@@ -333,19 +333,18 @@ if AVAILABLE:
             if not (wide or (w >= min_w and w <= max_w)):
                 continue
             nm = 0
+            ax = px[s]
+            ay = py[s]
+            bend = 0.0
+            wd = max(w, 1e-9)  # members[0] is s, a valid beam; the bend as clustering._bends computes it
             for o in range(s, e):  # round the ring, skipping the invalid beams a cluster may bridge
                 j = o if o < r else o - r
                 if valid[j]:
                     members[nm] = j
                     nm += 1
+                    bend = max(bend, abs((px[j] - ax) * ey - (py[j] - ay) * ex) / wd)
             n_cut = 0
             if wide:  # straight (a wall, a box face): nothing to cut (clustering._bends)
-                ax = px[members[0]]
-                ay = py[members[0]]
-                bend = 0.0
-                for t in range(nm):
-                    j = members[t]
-                    bend = max(bend, abs((px[j] - ax) * ey - (py[j] - ay) * ex) / max(w, 1e-9))
                 wide = bend >= s_abs
             if wide:  # a group's merged silhouettes: cut at the concave junctions (`order` is free here)
                 n_cut = _split_marks(
@@ -379,6 +378,21 @@ if AVAILABLE:
             c_valid[t] = True
         return nk
 
+    @njit(cache=True)
+    def _sort_pairs(pc, pk, n):  # pragma: no cover
+        """Sorts the first ``n`` pairs by cost ``pc``, stably (equal costs keep their listed order): an
+        insertion sort, as a scan gates few pairs and np.argsort would allocate."""
+        for t in range(1, n):
+            key = pc[t]
+            kk = pk[t]
+            i = t
+            while i > 0 and pc[i - 1] > key:
+                pc[i] = pc[i - 1]
+                pk[i] = pk[i - 1]
+                i -= 1
+            pc[i] = key
+            pk[i] = kk
+
     @njit(cache=True, inline="always")
     def _empty_slot(  # pragma: no cover
         b, i, x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static,
@@ -405,11 +419,11 @@ if AVAILABLE:
     def scratch(m, kmax, nr):  # pragma: no cover
         """The per-thread scratch buffers of :func:`_step_env` (``m`` slots, ``kmax`` clusters, ``nr`` beams)."""
         return (
-            np.empty((4, 4)), np.empty((m, kmax)), np.empty(m, dtype=np.int64), np.empty(kmax, dtype=np.bool_),
+            np.empty((4, 4)), np.empty(m * kmax), np.empty(m, dtype=np.int64), np.empty(kmax, dtype=np.bool_),
             np.empty(kmax, dtype=np.bool_), np.empty(m, dtype=np.int64), np.empty((8, nr)),
             np.empty((2, nr), dtype=np.bool_), np.empty(kmax, dtype=np.bool_), np.empty((5, nr + 1), dtype=np.int64),
             np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(m, dtype=np.bool_), np.empty((4, 2)),
-            np.empty((4, 4)),
+            np.empty((4, 4)), np.empty(m * kmax, dtype=np.int64), np.empty(m, dtype=np.bool_),
         )
 
     @njit(cache=True)
@@ -433,7 +447,7 @@ if AVAILABLE:
         map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MAX_MISSES], fp[_MAP_FRACTION]
         report_miss = ip[_REPORT_MAX_MISSES]
         reacq_d = fp[_REACQUIRE_DIST]
-        tmp, cost, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a = sc
+        tmp, pc, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a, pk, rowu = sc
         if not active[b]:
             for k in range(kmax):
                 c_valid[b, k] = False
@@ -480,11 +494,12 @@ if AVAILABLE:
                     pi[r_, 1] += dt * pi[r_, 3]
                     for c_ in range(4):
                         pi[r_, c_] += qmat[r_, c_]
-            # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots).
+            # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots): the gated pairs,
+            # listed in (slot, cluster) order.
+            npair = 0
             for ii in range(na):
                 i = live[ii]
                 for k in range(nk):
-                    cost[ii, k] = math.inf
                     y0 = zx[k] - x[b, i, 0]
                     y1 = zy[k] - x[b, i, 1]
                     s00 = p[b, i, 0, 0] + rv[k]
@@ -494,67 +509,60 @@ if AVAILABLE:
                     det = s00 * s11 - s01 * s10
                     d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
                     if d2 <= gate and math.sqrt(y0 * y0 + y1 * y1) <= gate_d:
-                        cost[ii, k] = d2 + math.log(det)  # the pair's negative log-likelihood (step_torch)
-            # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair.
+                        pc[npair] = d2 + math.log(det)  # the pair's negative log-likelihood (step_torch)
+                        pk[npair] = ii * nk + k
+                        npair += 1
+            # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair. Taking the pairs
+            # in stable cost order and skipping those whose track or cluster is taken picks the same pairs as
+            # the repeated minimum over the whole matrix, at the cost of sorting the few gated pairs.
             for i in range(m):
                 assign[i] = -1
-            for _ in range(min(na, nk)):
-                best = math.inf
-                bi = -1
-                bk = -1
-                for ii in range(na):
-                    for k in range(nk):
-                        if cost[ii, k] < best:
-                            best = cost[ii, k]
-                            bi = ii
-                            bk = k
-                if bi < 0:
-                    break
-                assign[live[bi]] = bk
-                for k in range(nk):
-                    cost[bi, k] = math.inf
-                for ii in range(na):
-                    cost[ii, bk] = math.inf
-            # Re-acquisition (step_torch): confirmed, moving, unassigned tracks take the nearest unassigned
-            # cluster within reacq_d of their prediction, greedily; coded in assign as -2 - cluster.
-            for k in range(kmax):
+            _sort_pairs(pc, pk, npair)
+            for ii in range(na):
+                rowu[ii] = False
+            for k in range(nk):
                 used[k] = False
-            for i in range(m):
-                if assign[i] >= 0:
-                    used[assign[i]] = True
-            n2 = 0
+            for t in range(npair):
+                ii = pk[t] // nk
+                k = pk[t] - ii * nk
+                if rowu[ii] or used[k]:
+                    continue
+                rowu[ii] = True
+                used[k] = True
+                assign[live[ii]] = k
+            # Re-acquisition (step_torch): confirmed, moving, unassigned tracks take the nearest unassigned
+            # cluster within reacq_d of their prediction, greedily (as above); coded in assign as -2 - cluster.
+            npair = 0
             for ii in range(na):
                 i = live[ii]
+                if assign[i] >= 0 or not confirmed[b, i] or not moving[b, i]:
+                    continue
                 for k in range(nk):
-                    cost[ii, k] = math.inf
-                    if assign[i] < 0 and confirmed[b, i] and moving[b, i] and not used[k] and not cst[k]:
+                    if not used[k] and not cst[k]:
                         y0 = zx[k] - x[b, i, 0]
                         y1 = zy[k] - x[b, i, 1]
                         dd = math.sqrt(y0 * y0 + y1 * y1)
                         if dd <= reacq_d:
-                            cost[ii, k] = dd
-                            n2 += 1
-            for _ in range(min(na, nk) if n2 > 0 else 0):
-                best = math.inf
-                bi = -1
-                bk = -1
-                for ii in range(na):
-                    for k in range(nk):
-                        if cost[ii, k] < best:
-                            best = cost[ii, k]
-                            bi = ii
-                            bk = k
-                if bi < 0:
-                    break
-                assign[live[bi]] = -2 - bk
-                for k in range(nk):
-                    cost[bi, k] = math.inf
-                for ii in range(na):
-                    cost[ii, bk] = math.inf
+                            pc[npair] = dd
+                            pk[npair] = ii * nk + k
+                            npair += 1
+            _sort_pairs(pc, pk, npair)
+            for t in range(npair):
+                ii = pk[t] // nk
+                k = pk[t] - ii * nk
+                if rowu[ii] or used[k]:
+                    continue
+                rowu[ii] = True
+                used[k] = True
+                assign[live[ii]] = -2 - k
             # Update and life cycle.
             for k in range(kmax):
                 used[k] = False
             for i in range(m):
+                keep[i] = False
+            # Only the live slots: an empty slot is never assigned and keeps its empty values.
+            for ii in range(na):
+                i = live[ii]
                 k = assign[i]
                 restart = k <= -2
                 if restart:
@@ -640,7 +648,8 @@ if AVAILABLE:
             for k in range(kmax):
                 cand[k] = c_valid[b, k] and not used[k]
                 if cand[k]:
-                    for i in range(m):
+                    for ii in range(na):  # only slots alive before the births can be kept here
+                        i = live[ii]
                         if keep[i] and math.sqrt((zx[k] - x[b, i, 0]) ** 2 + (zy[k] - x[b, i, 1]) ** 2) < birth_d:
                             cand[k] = False
                             break
@@ -690,6 +699,8 @@ if AVAILABLE:
             for i in range(m):
                 if keep[i]:
                     alive[b, i] = True
+                    continue
+                if not alive[b, i]:  # empty already (nothing above writes to a slot that was not alive)
                     continue
                 _empty_slot(b, i, x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static)
         # Outputs in the robot frame of this scan (every environment, stepped or not).

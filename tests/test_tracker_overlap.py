@@ -207,7 +207,7 @@ def test_a_step_that_fails_while_casting_cancels_and_the_next_step_works(monkeyp
     assert ov._thread.is_alive() and int(ov.ctl[ov_kernels._CANCEL]) == 1
     assert int(ov.ctl[ov_kernels._DONE]) == 6  # every row claimed and given up: nothing left outstanding
     td, _ = env.step_and_maybe_reset(act(td_next))
-    assert td["next", "tracks", "mean"].shape == (6, 16, 4)
+    assert td["next", "tracks", "mean"].shape == (6, env.transform.core.cfg.max_tracks, 4)
     assert int(ov.ctl[ov_kernels._DONE]) == 6 and not int(ov.ctl[ov_kernels._CANCEL])  # the next step: all six
 
 
@@ -397,7 +397,7 @@ def test_overlap_kernels_cache_is_stamped_with_the_files_they_compile_in(tmp_pat
     before = cache.stamp((a, b))
     b.write_text("y = 3\n")  # an edit in a dependency, not in the kernels' own file
     assert cache.stamp((a, b)) != before
-    assert [p.name for p in cache.DEPENDENCIES] == ["kernels.py", "_atomics.py", "syscalls.py"]
+    assert [p.name for p in cache.DEPENDENCIES] == ["kernels.py", "clustering.py", "_atomics.py", "syscalls.py"]
     if not (ov_kernels.AVAILABLE and cache.CACHE):
         pytest.skip("no cacheable overlap kernels here")
     locator = ov_kernels._helper_loop._cache._impl.locator

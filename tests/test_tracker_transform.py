@@ -11,13 +11,13 @@ from torchrl.envs import Compose, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from dugmr import make_env
-from dugmr.perception import Tracker, TrackerCore
+from dugmr.perception import Tracker, TrackerConfig, TrackerCore
 from dugmr.perception import kernels as perception_kernels
 from dugmr.perception.kernels import _STATE_ORDER
 from dugmr.perception.synthetic import odom_of, scan_of
 from dugmr.perception.tracking import OUTPUT_KEYS, TrackState
 
-M = 16
+M = TrackerConfig().max_tracks  # track slots (conf/perception/tracker.yaml)
 
 
 def _rollout_inputs(b: int, steps: int, seed: int = 0) -> list[tuple[torch.Tensor, torch.Tensor]]:

@@ -5,8 +5,8 @@
 # src/dugmr/perception/config.py and docs/tracking.md give the reason for each value (the noise values were
 # tuned with scripts/eval_tracking.py). tests/test_perception_config.py keeps this file equal to the dataclass
 # defaults. Build with dugmr.envs.make_tracker(env_cfg, OmegaConf.to_container(cfg.perception)).
-max_tracks: 16
-max_clusters: 24
+max_tracks: 64
+max_clusters: 64
 backend: auto
 # optional: track each scan on a second core while the simulator casts the next ones (same results; off by
 # default; `python -m dugmr.speed.tracker_overhead 64` tells whether it pays here; see config.py)
@@ -27,6 +27,14 @@ clustering:
   radius_max: 0.3
   fit_radius: 0.24
   fit_iters: 3
+  split_min_width: 0.5
+  split_max_width: 2.5
+  split_prominence: 0.05
+  split_window: 0.15
+  split_reach: 0.35
+  split_min_piece: 0.15
+  split_part_width: 0.48
+  split_round_ratio: 0.28
 kalman:
   accel_std: 0.6
   meas_std: 0.02
@@ -38,8 +46,10 @@ association:
   gate_max_dist: 1.0
   method: greedy
   birth_hits: 2
-  max_misses: 10
+  max_misses: 20
+  report_max_misses: 9
   birth_min_dist: 0.35
+  reacquire_dist: 0.8
   require_motion: true
   motion_grace: 3.0
   unproven_max_misses: 0

@@ -62,8 +62,35 @@ class ClusterConfig:
     radius_max: float = 0.30  # m
     fit_radius: float = 0.24  # m, middle of the simulator's pedestrian radii
     fit_iters: int = 3
+    # Groups: people walking side by side give one cluster of their merged silhouettes, too wide for one
+    # person. A cluster whose chord lies in (split_min_width, split_max_width] is cut at its concave
+    # junctions (split_marks): a beam whose range is the largest within +-split_window (m along the arc)
+    # and exceeds the smallest range within split_reach on each side by split_prominence. Two touching
+    # bodies give a junction 0.2-0.25 m deeper than their fronts, 0.1 m when they overlap by 0.1 m; one body's
+    # convex arc has no interior maximum, and the prominence is 4 sigma_r of the noisiest scan. Each piece
+    # then passes the usual filters, so a wall's pieces stay rejected (straight).
+    split_min_width: float = 0.50  # m, above one pedestrian's chord in practice (<= 0.56 m only for r = 0.28)
+    split_max_width: float = 2.50  # m, four people abreast
+    split_prominence: float = 0.05  # m
+    split_window: float = 0.15  # m
+    split_reach: float = 0.35  # m
+    split_min_piece: float = 0.15  # m, a cut leaves at least this chord on each side
+    # A piece still wider than max_width after the junction cuts is cut into parts of about this chord
+    # (the visible chord of one body, 2 x fit_radius): overlapping bodies, or far ones hit by a few beams.
+    split_part_width: float = 0.48  # m
+    # ... unless it bulges from its chord by this fraction of the chord: one round object (a semicircle
+    # bulges 0.5, two people abreast ~0.25, three ~0.17), e.g. a pillar, stays whole (and is dropped).
+    split_round_ratio: float = 0.28
 
     def validate(self) -> None:
+        check_range("clustering.split_min_width", self.split_min_width, 0.0, 10.0)
+        check_range("clustering.split_max_width", self.split_max_width, 0.0, 10.0)
+        check_range("clustering.split_prominence", self.split_prominence, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_window", self.split_window, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_reach", self.split_reach, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_min_piece", self.split_min_piece, 0.0, 10.0)
+        check_range("clustering.split_part_width", self.split_part_width, 0.0, 10.0, lo_open=True)
+        check_range("clustering.split_round_ratio", self.split_round_ratio, 0.0, 10.0)
         check_range("clustering.lambda_deg", self.lambda_deg, 1.0, 89.0)
         check_range("clustering.sigma_r", self.sigma_r, 0.0, 1.0)
         check_range("clustering.min_break", self.min_break, 0.0, 5.0)
@@ -128,10 +155,22 @@ class AssociationConfig:
     # n: consecutive hits that confirm a tentative track. 2 rather than 3: the static map and the motion
     # rule already keep furniture and wall fragments out of the reported tracks; 3 cost 2-3 % recall.
     birth_hits: int = 2
-    # m: consecutive misses that delete a confirmed track; 1 s of coasting at 10 Hz. 2 s gained 2 % recall
-    # and lost 3 % precision: a constant-velocity prediction walks through walls within 2 s.
-    max_misses: int = 10
+    # m: consecutive misses that delete a confirmed track: 2 s of coasting at 10 Hz, so that a person hidden
+    # behind another or a pillar is re-acquired under the same id (all scripted scenes, 64 slots: 1.5 s gave
+    # recall 0.94 and 9.7 ID switches per 100 person-seconds, 2.5 s 0.92 and 5.1; longer coasting keeps ids
+    # but re-acquires a prediction that has drifted, and costs recall in the crowd). A coasting track is
+    # reported only for its first ``report_max_misses`` misses: reporting 2 s of coasting lost 3 % precision
+    # on the procedural worlds (a constant-velocity prediction walks through walls), so the hidden remainder
+    # only keeps the id.
+    max_misses: int = 20
+    report_max_misses: int = 9
     birth_min_dist: float = 0.35  # m, no new track this close to an existing one (a split cluster)
+    # A confirmed, moving track that no cluster falls in the gate of takes the nearest unassigned cluster
+    # within this distance of its prediction (never a static-looking one), keeps its id and motion flag, and
+    # restarts from rest (position at the cluster, velocity 0 with the newborn's covariance). A person who
+    # stops dead from 1.2 m/s leaves the constant-velocity gate within two scans; before, a new track was
+    # born on them that never showed motion, so the standing person was dropped as furniture. 0: off.
+    reacquire_dist: float = 0.8  # m
     # Static round furniture and box corners are pedestrian-sized and pedestrian-shaped: only motion, or
     # the static map's memory of persistent returns, tells them apart. With ``require_motion`` a confirmed
     # track is reported (``valid``) once it has shown motion, and before that ("unproven") only while its
@@ -163,6 +202,11 @@ class AssociationConfig:
             raise ConfigError(f"association.birth_hits={self.birth_hits} is outside the allowed range [1, 1000]")
         if not 1 <= self.max_misses <= 10000:
             raise ConfigError(f"association.max_misses={self.max_misses} is outside the allowed range [1, 10000]")
+        if not 0 <= self.report_max_misses <= 10000:
+            raise ConfigError(
+                f"association.report_max_misses={self.report_max_misses} is outside the allowed range [0, 10000]"
+            )
+        check_range("association.reacquire_dist", self.reacquire_dist, 0.0, 100.0)
         check_range("association.birth_min_dist", self.birth_min_dist, 0.0, 10.0)
         check_range("association.motion_grace", self.motion_grace, 0.0, 1e6)
         if not 0 <= self.unproven_max_misses <= 10000:
@@ -216,8 +260,11 @@ class StaticMapConfig:
 class TrackerConfig:
     """Everything :class:`dugmr.perception.transform.Tracker` needs."""
 
-    max_tracks: int = 16  # M, track slots per environment (tentative and confirmed share them)
-    max_clusters: int = 24  # kept clusters per scan passed to association (nearest first beyond that)
+    # M, track slots per environment (tentative and confirmed share them). 16 tracks and 24 clusters lost
+    # most of a crowd (the scripted crowd, 20-60 in view: recall 0.37); 64 and 64 hold it. Free slots cost
+    # the numba kernel little: it loops over the live tracks.
+    max_tracks: int = 64
+    max_clusters: int = 64  # kept clusters per scan passed to association (nearest first beyond that)
     num_beams: int = 360  # expected scan length (the simulator's lidar.num_beams)
     range_max: float = 8.0  # m, returns beyond this are invalid (the simulator's lidar.range_max)
     dt: float = 0.1  # s, prediction step; must equal the env's dt (checked when attached to an env)

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from dugmr._numba import pack_params, run_chunked
+from dugmr.perception import clustering
 
 if TYPE_CHECKING:
     from dugmr.perception.config import TrackerConfig
@@ -43,22 +44,25 @@ _F_NAMES = (
     "range_max", "lambda", "sigma_r", "min_break", "min_width", "max_width", "straight_abs", "straight_rel",
     "radius_min", "radius_max", "meas_std", "meas_std_per_m", "init_pos_std", "init_vel_std", "gate_chi2",
     "gate_max_dist", "birth_min_dist", "moving_dist", "moving_speed", "moving_chi2", "dt", "straight_min_width",
-    "motion_grace", "fit_radius", "map_res", "map_fraction",
+    "motion_grace", "fit_radius", "map_res", "map_fraction", "split_min_width", "split_max_width", "split_prom",
+    "split_window", "split_reach", "split_min_piece", "split_part", "split_round", "reacquire_dist",
 )
 _I_NAMES = (
     "max_gap_beams", "min_points", "max_points", "max_clusters", "birth_hits", "max_misses", "require_motion",
     "fit_iters", "map_on", "map_size", "map_keep", "map_persist", "map_gap", "unproven_max_misses",
+    "report_max_misses",
 )
 # Indices into the parameter vectors, each the upper-case name of its slot (module constants: numba folds them
 # into the kernel; tests/test_kernel_params.py checks them against the names).
 (_RANGE_MAX, _LAMBDA, _SIGMA_R, _MIN_BREAK, _MIN_WIDTH, _MAX_WIDTH, _STRAIGHT_ABS, _STRAIGHT_REL, _RADIUS_MIN,
  _RADIUS_MAX, _MEAS_STD, _MEAS_STD_PER_M, _INIT_POS_STD, _INIT_VEL_STD, _GATE_CHI2, _GATE_MAX_DIST,
  _BIRTH_MIN_DIST, _MOVING_DIST, _MOVING_SPEED, _MOVING_CHI2, _DT, _STRAIGHT_MIN_WIDTH, _MOTION_GRACE,
- _FIT_RADIUS, _MAP_RES, _MAP_FRACTION) = range(
+ _FIT_RADIUS, _MAP_RES, _MAP_FRACTION, _SPLIT_MIN_WIDTH, _SPLIT_MAX_WIDTH, _SPLIT_PROM, _SPLIT_WINDOW, _SPLIT_REACH,
+ _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND, _REACQUIRE_DIST) = range(
     len(_F_NAMES)
 )
 (_MAX_GAP_BEAMS, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS,
- _MAP_ON, _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MAX_MISSES) = range(
+ _MAP_ON, _MAP_SIZE, _MAP_KEEP, _MAP_PERSIST, _MAP_GAP, _UNPROVEN_MAX_MISSES, _REPORT_MAX_MISSES) = range(
     len(_I_NAMES)
 )
 
@@ -75,7 +79,10 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "gate_max_dist": a.gate_max_dist, "birth_min_dist": a.birth_min_dist, "moving_dist": a.moving_dist,
         "moving_speed": a.moving_speed, "moving_chi2": a.moving_chi2, "dt": cfg.dt,
         "straight_min_width": c.straight_min_width, "motion_grace": a.motion_grace, "fit_radius": c.fit_radius,
-        "map_res": sm.resolution, "map_fraction": sm.fraction,
+        "map_res": sm.resolution, "map_fraction": sm.fraction, "split_min_width": c.split_min_width,
+        "split_max_width": c.split_max_width, "split_prom": c.split_prominence, "split_window": c.split_window,
+        "split_reach": c.split_reach, "split_min_piece": c.split_min_piece, "split_part": c.split_part_width,
+        "split_round": c.split_round_ratio, "reacquire_dist": a.reacquire_dist,
     }
     iv = {
         "max_gap_beams": c.max_gap_beams, "min_points": c.min_points, "max_points": c.max_points,
@@ -83,6 +90,7 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "require_motion": int(a.require_motion), "fit_iters": c.fit_iters, "map_on": int(sm.enabled),
         "map_size": sm.size, "map_keep": round(sm.keep / cfg.dt), "map_persist": round(sm.persist / cfg.dt),
         "map_gap": round(sm.gap / cfg.dt), "unproven_max_misses": a.unproven_max_misses,
+        "report_max_misses": a.report_max_misses,
     }
     fp = pack_params(_F_NAMES, fv, "tracker params (float)")
     return fp, pack_params(_I_NAMES, iv, "tracker params (int)", np.int64)
@@ -106,6 +114,90 @@ if AVAILABLE:
         dx = px[j] - px[q]
         dy = py[j] - py[q]
         return dx * dx + dy * dy > thr * thr
+
+    _split_marks = njit(cache=True)(clustering.split_marks)
+
+    @njit(cache=True)
+    def _piece(  # pragma: no cover
+        members, lo, hi, px, py, flag, min_pts, max_pts, min_w, max_w, s_minw, s_rel, s_abs, rad_min, rad_max,
+        rho, fit_iters, f_x, f_y, f_r, f_fr, f_fl, ncl,
+    ):
+        """Filters and centre of the cluster ``members[lo:hi]``; returns ``ncl`` plus one when it is kept."""
+        cnt = hi - lo
+        ax = px[members[lo]]
+        ay = py[members[lo]]
+        ex = px[members[hi - 1]] - ax
+        ey = py[members[hi - 1]] - ay
+        w = math.sqrt(ex * ex + ey * ey)
+        if not (cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w):
+            return ncl
+        if w >= s_minw:  # the curvature test, only where it applies (walls skip it)
+            bend = 0.0
+            for t in range(lo, hi):
+                j = members[t]
+                qx = px[j] - ax
+                qy = py[j] - ay
+                if w > 1e-9:
+                    dv = abs(qx * ey - qy * ex) / max(w, 1e-9)
+                else:
+                    dv = math.sqrt(qx * qx + qy * qy)
+                bend = max(bend, dv)
+            if not bend >= max(s_rel * w, s_abs):
+                return ncl
+        sx = 0.0
+        sy = 0.0
+        nf = 0.0
+        for t in range(lo, hi):
+            j = members[t]
+            sx += px[j]
+            sy += py[j]
+            if flag[j]:
+                nf += 1.0
+        nc = max(cnt, 1.0)
+        cx = sx / nc
+        cy = sy / nc
+        cr = max(math.sqrt(cx * cx + cy * cy), 1e-9)
+        push = (math.pi / 4) * min(max(w / 2, rad_min), rad_max)
+        cx = cx + push * cx / cr
+        cy = cy + push * cy / cr
+        f_r[ncl] = math.sqrt(cx * cx + cy * cy)  # the first guess orders the clusters
+        # Fixed-radius circle fit (clustering.fit_circles).
+        gx0 = cx
+        gy0 = cy
+        for _ in range(fit_iters):
+            hxx = 0.0
+            hxy = 0.0
+            hyy = 0.0
+            gx = 0.0
+            gy = 0.0
+            for t in range(lo, hi):
+                j = members[t]
+                dx = px[j] - cx
+                dy = py[j] - cy
+                nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+                ux = dx / nrm
+                uy = dy / nrm
+                res = nrm - rho
+                hxx += ux * ux
+                hxy += ux * uy
+                hyy += uy * uy
+                gx += ux * res
+                gy += uy * res
+            hxx += 1e-6
+            hyy += 1e-6
+            det = hxx * hyy - hxy * hxy
+            cx = cx + (hyy * gx - hxy * gy) / det
+            cy = cy + (hxx * gy - hxy * gx) / det
+        mx = gx0 - cx
+        my = gy0 - cy
+        if not (math.sqrt(mx * mx + my * my) <= rho):  # diverged (or NaN): keep the guess
+            cx = gx0
+            cy = gy0
+        f_x[ncl] = cx
+        f_y[ncl] = cy
+        f_fr[ncl] = math.sqrt(cx * cx + cy * cy)
+        f_fl[ncl] = nf / nc
+        return ncl + 1
 
     @njit(cache=True)
     def _cluster_one(  # pragma: no cover
@@ -131,6 +223,9 @@ if AVAILABLE:
         max_gap, min_pts, max_pts, kmax = ip[_MAX_GAP_BEAMS], ip[_MIN_POINTS], ip[_MAX_POINTS], ip[_MAX_CLUSTERS]
         g, keep_steps, persist_steps, gap_steps = ip[_MAP_SIZE], ip[_MAP_KEEP], ip[_MAP_PERSIST], ip[_MAP_GAP]
         inv_res = 1.0 / fp[_MAP_RES]
+        split_min, split_max = fp[_SPLIT_MIN_WIDTH], fp[_SPLIT_MAX_WIDTH]
+        split_fmax = fp[_MAP_FRACTION] if ip[_MAP_ON] != 0 else 1.0
+        dphi = 2 * math.pi / r
         valid = wb[0]
         flag = wb[1]
         px = wf[0]
@@ -229,86 +324,41 @@ if AVAILABLE:
                 e = starts[base] + r
                 cnt = n_before[r] - n_before[s] + n_before[starts[base]]
                 last = pred[starts[base]] if starts[base] > j_first else lastv
-            ax = px[s]
-            ay = py[s]
-            ex = px[last] - ax
-            ey = py[last] - ay
+            ex = px[last] - px[s]
+            ey = py[last] - py[s]
             w = math.sqrt(ex * ex + ey * ey)
-            if not (cnt >= min_pts and cnt <= max_pts and w >= min_w and w <= max_w):
+            if not (cnt >= min_pts and cnt <= max_pts):
+                continue
+            wide = w > split_min and w <= split_max
+            if not (wide or (w >= min_w and w <= max_w)):
                 continue
             nm = 0
+            ax = px[s]
+            ay = py[s]
+            bend = 0.0
+            wd = max(w, 1e-9)  # members[0] is s, a valid beam; the bend as clustering._bends computes it
             for o in range(s, e):  # round the ring, skipping the invalid beams a cluster may bridge
                 j = o if o < r else o - r
                 if valid[j]:
                     members[nm] = j
                     nm += 1
-            if w >= s_minw:  # the curvature test, only where it applies (walls skip it)
-                bend = 0.0
-                for t in range(nm):
-                    j = members[t]
-                    qx = px[j] - ax
-                    qy = py[j] - ay
-                    if w > 1e-9:
-                        dv = abs(qx * ey - qy * ex) / max(w, 1e-9)
-                    else:
-                        dv = math.sqrt(qx * qx + qy * qy)
-                    bend = max(bend, dv)
-                if not bend >= max(s_rel * w, s_abs):
-                    continue
-            sx = 0.0
-            sy = 0.0
-            nf = 0.0
-            for t in range(nm):
-                j = members[t]
-                sx += px[j]
-                sy += py[j]
-                if flag[j]:
-                    nf += 1.0
-            nc = max(cnt, 1.0)
-            cx = sx / nc
-            cy = sy / nc
-            cr = max(math.sqrt(cx * cx + cy * cy), 1e-9)
-            push = (math.pi / 4) * min(max(w / 2, rad_min), rad_max)
-            cx = cx + push * cx / cr
-            cy = cy + push * cy / cr
-            f_r[ncl] = math.sqrt(cx * cx + cy * cy)  # the first guess orders the clusters
-            # Fixed-radius circle fit (clustering.fit_circles).
-            gx0 = cx
-            gy0 = cy
-            for _ in range(fit_iters):
-                hxx = 0.0
-                hxy = 0.0
-                hyy = 0.0
-                gx = 0.0
-                gy = 0.0
-                for t in range(nm):
-                    j = members[t]
-                    dx = px[j] - cx
-                    dy = py[j] - cy
-                    nrm = max(math.sqrt(dx * dx + dy * dy), 1e-9)
-                    ux = dx / nrm
-                    uy = dy / nrm
-                    res = nrm - rho
-                    hxx += ux * ux
-                    hxy += ux * uy
-                    hyy += uy * uy
-                    gx += ux * res
-                    gy += uy * res
-                hxx += 1e-6
-                hyy += 1e-6
-                det = hxx * hyy - hxy * hxy
-                cx = cx + (hyy * gx - hxy * gy) / det
-                cy = cy + (hxx * gy - hxy * gx) / det
-            mx = gx0 - cx
-            my = gy0 - cy
-            if not (math.sqrt(mx * mx + my * my) <= rho):  # diverged (or NaN): keep the guess
-                cx = gx0
-                cy = gy0
-            f_x[ncl] = cx
-            f_y[ncl] = cy
-            f_fr[ncl] = math.sqrt(cx * cx + cy * cy)
-            f_fl[ncl] = nf / nc
-            ncl += 1
+                    bend = max(bend, abs((px[j] - ax) * ey - (py[j] - ay) * ex) / wd)
+            n_cut = 0
+            if wide:  # straight (a wall, a box face): nothing to cut (clustering._bends)
+                wide = bend >= s_abs
+            if wide:  # a group's merged silhouettes: cut at the concave junctions (`order` is free here)
+                n_cut = _split_marks(
+                    members, nm, rng, px, py, flag, dphi, fp[_SPLIT_WINDOW], fp[_SPLIT_REACH], fp[_SPLIT_PROM],
+                    fp[_SPLIT_MIN_PIECE], max_w, fp[_SPLIT_PART], fp[_SPLIT_ROUND], split_fmax, order,
+                )
+            lo = 0
+            for q in range(n_cut + 1):
+                hi = order[q] if q < n_cut else nm
+                ncl = _piece(
+                    members, lo, hi, px, py, flag, min_pts, max_pts, min_w, max_w, s_minw, s_rel, s_abs,
+                    rad_min, rad_max, rho, fit_iters, f_x, f_y, f_r, f_fr, f_fl, ncl,
+                )
+                lo = hi
         # Nearest first, stable among equal ranges (scan order): an insertion sort, as there are a few
         # kept clusters per scan and np.argsort would allocate.
         for t in range(ncl):
@@ -327,6 +377,21 @@ if AVAILABLE:
             c_frac[t] = f_fl[i]
             c_valid[t] = True
         return nk
+
+    @njit(cache=True)
+    def _sort_pairs(pc, pk, n):  # pragma: no cover
+        """Sorts the first ``n`` pairs by cost ``pc``, stably (equal costs keep their listed order): an
+        insertion sort, as a scan gates few pairs and np.argsort would allocate."""
+        for t in range(1, n):
+            key = pc[t]
+            kk = pk[t]
+            i = t
+            while i > 0 and pc[i - 1] > key:
+                pc[i] = pc[i - 1]
+                pk[i] = pk[i - 1]
+                i -= 1
+            pc[i] = key
+            pk[i] = kk
 
     @njit(cache=True, inline="always")
     def _empty_slot(  # pragma: no cover
@@ -354,11 +419,11 @@ if AVAILABLE:
     def scratch(m, kmax, nr):  # pragma: no cover
         """The per-thread scratch buffers of :func:`_step_env` (``m`` slots, ``kmax`` clusters, ``nr`` beams)."""
         return (
-            np.empty((4, 4)), np.empty((m, kmax)), np.empty(m, dtype=np.int64), np.empty(kmax, dtype=np.bool_),
+            np.empty((4, 4)), np.empty(m * kmax), np.empty(m, dtype=np.int64), np.empty(kmax, dtype=np.bool_),
             np.empty(kmax, dtype=np.bool_), np.empty(m, dtype=np.int64), np.empty((8, nr)),
             np.empty((2, nr), dtype=np.bool_), np.empty(kmax, dtype=np.bool_), np.empty((5, nr + 1), dtype=np.int64),
             np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(m, dtype=np.bool_), np.empty((4, 2)),
-            np.empty((4, 4)),
+            np.empty((4, 4)), np.empty(m * kmax, dtype=np.int64), np.empty(m, dtype=np.bool_),
         )
 
     @njit(cache=True)
@@ -380,7 +445,9 @@ if AVAILABLE:
         dt, grace = fp[_DT], fp[_MOTION_GRACE]
         birth_hits, max_miss, req_motion = ip[_BIRTH_HITS], ip[_MAX_MISSES], ip[_REQUIRE_MOTION]
         map_on, unproven_miss, sfrac = ip[_MAP_ON], ip[_UNPROVEN_MAX_MISSES], fp[_MAP_FRACTION]
-        tmp, cost, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a = sc
+        report_miss = ip[_REPORT_MAX_MISSES]
+        reacq_d = fp[_REACQUIRE_DIST]
+        tmp, pc, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a, pk, rowu = sc
         if not active[b]:
             for k in range(kmax):
                 c_valid[b, k] = False
@@ -427,11 +494,12 @@ if AVAILABLE:
                     pi[r_, 1] += dt * pi[r_, 3]
                     for c_ in range(4):
                         pi[r_, c_] += qmat[r_, c_]
-            # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots).
+            # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots): the gated pairs,
+            # listed in (slot, cluster) order.
+            npair = 0
             for ii in range(na):
                 i = live[ii]
                 for k in range(nk):
-                    cost[ii, k] = math.inf
                     y0 = zx[k] - x[b, i, 0]
                     y1 = zy[k] - x[b, i, 1]
                     s00 = p[b, i, 0, 0] + rv[k]
@@ -441,34 +509,80 @@ if AVAILABLE:
                     det = s00 * s11 - s01 * s10
                     d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
                     if d2 <= gate and math.sqrt(y0 * y0 + y1 * y1) <= gate_d:
-                        cost[ii, k] = d2
-            # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair.
+                        pc[npair] = d2 + math.log(det)  # the pair's negative log-likelihood (step_torch)
+                        pk[npair] = ii * nk + k
+                        npair += 1
+            # Greedy: cheapest remaining pair first, ties to the lowest (slot, cluster) pair. Taking the pairs
+            # in stable cost order and skipping those whose track or cluster is taken picks the same pairs as
+            # the repeated minimum over the whole matrix, at the cost of sorting the few gated pairs.
             for i in range(m):
                 assign[i] = -1
-            for _ in range(min(na, nk)):
-                best = math.inf
-                bi = -1
-                bk = -1
-                for ii in range(na):
-                    for k in range(nk):
-                        if cost[ii, k] < best:
-                            best = cost[ii, k]
-                            bi = ii
-                            bk = k
-                if bi < 0:
-                    break
-                assign[live[bi]] = bk
+            _sort_pairs(pc, pk, npair)
+            for ii in range(na):
+                rowu[ii] = False
+            for k in range(nk):
+                used[k] = False
+            for t in range(npair):
+                ii = pk[t] // nk
+                k = pk[t] - ii * nk
+                if rowu[ii] or used[k]:
+                    continue
+                rowu[ii] = True
+                used[k] = True
+                assign[live[ii]] = k
+            # Re-acquisition (step_torch): confirmed, moving, unassigned tracks take the nearest unassigned
+            # cluster within reacq_d of their prediction, greedily (as above); coded in assign as -2 - cluster.
+            npair = 0
+            for ii in range(na):
+                i = live[ii]
+                if assign[i] >= 0 or not confirmed[b, i] or not moving[b, i]:
+                    continue
                 for k in range(nk):
-                    cost[bi, k] = math.inf
-                for ii in range(na):
-                    cost[ii, bk] = math.inf
+                    if not used[k] and not cst[k]:
+                        y0 = zx[k] - x[b, i, 0]
+                        y1 = zy[k] - x[b, i, 1]
+                        dd = math.sqrt(y0 * y0 + y1 * y1)
+                        if dd <= reacq_d:
+                            pc[npair] = dd
+                            pk[npair] = ii * nk + k
+                            npair += 1
+            _sort_pairs(pc, pk, npair)
+            for t in range(npair):
+                ii = pk[t] // nk
+                k = pk[t] - ii * nk
+                if rowu[ii] or used[k]:
+                    continue
+                rowu[ii] = True
+                used[k] = True
+                assign[live[ii]] = -2 - k
             # Update and life cycle.
             for k in range(kmax):
                 used[k] = False
             for i in range(m):
+                keep[i] = False
+            # Only the live slots: an empty slot is never assigned and keeps its empty values.
+            for ii in range(na):
+                i = live[ii]
                 k = assign[i]
+                restart = k <= -2
+                if restart:
+                    k = -2 - k
                 matched = k >= 0
-                if matched:
+                if restart:
+                    used[k] = True
+                    var0 = rv[k] + init_pos * init_pos
+                    x[b, i, 0] = zx[k]
+                    x[b, i, 1] = zy[k]
+                    x[b, i, 2] = 0.0
+                    x[b, i, 3] = 0.0
+                    for r_ in range(4):
+                        for c_ in range(4):
+                            p[b, i, r_, c_] = 0.0
+                    p[b, i, 0, 0] = var0
+                    p[b, i, 1, 1] = var0
+                    p[b, i, 2, 2] = init_vel * init_vel
+                    p[b, i, 3, 3] = init_vel * init_vel
+                elif matched:
                     used[k] = True
                     pi = p[b, i]
                     s00 = pi[0, 0] + rv[k]
@@ -534,7 +648,8 @@ if AVAILABLE:
             for k in range(kmax):
                 cand[k] = c_valid[b, k] and not used[k]
                 if cand[k]:
-                    for i in range(m):
+                    for ii in range(na):  # only slots alive before the births can be kept here
+                        i = live[ii]
                         if keep[i] and math.sqrt((zx[k] - x[b, i, 0]) ** 2 + (zy[k] - x[b, i, 1]) ** 2) < birth_d:
                             cand[k] = False
                             break
@@ -585,13 +700,18 @@ if AVAILABLE:
                 if keep[i]:
                     alive[b, i] = True
                     continue
+                if not alive[b, i]:  # empty already (nothing above writes to a slot that was not alive)
+                    continue
                 _empty_slot(b, i, x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static)
         # Outputs in the robot frame of this scan (every environment, stepped or not).
         cyaw = math.cos(np.float64(pose[b, 2]))
         syaw = math.sin(np.float64(pose[b, 2]))
         for i in range(m):
             young = age[b, i] * dt < grace and not static[b, i] and misses[b, i] <= unproven_miss
-            ok = alive[b, i] and confirmed[b, i] and (moving[b, i] or req_motion == 0 or young)
+            ok = (
+                alive[b, i] and confirmed[b, i] and misses[b, i] <= report_miss
+                and (moving[b, i] or req_motion == 0 or young)
+            )
             o_valid[b, i] = ok
             o_conf[b, i] = alive[b, i] and confirmed[b, i]
             if not ok:  # mean 0, covariance I, id -1 (the reference's empty slot)

@@ -14,5 +14,6 @@ seeds: [0, 1, 2]              # evaluation seeds: each reruns every task with an
                               # dropouts; the scripted pedestrians then meet another robot path); tasks stay fixed
 batch_size: null              # envs simulated together; null = every selected task in one batch
 # The pedestrians' behaviour on this benchmark, merged over env.pedestrians (docs/benchmark.md, "Pedestrian
-# condition"): null = the training config's (every pedestrian reactive).
+# condition"): null = the training config's (every pedestrian reactive, as benchmark=clinical_reactive). The
+# calibration of docs/calibration.md is not complete; its provisional best point is benchmark=clinical_animated.
 pedestrians: null

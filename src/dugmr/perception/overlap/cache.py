@@ -2,7 +2,8 @@
 
 numba stamps a cached function with its own source file only. The overlap kernels compile in
 :func:`dugmr.perception.kernels._step_env` (with :func:`dugmr.perception.clustering.split_marks`) and the
-intrinsics of :mod:`dugmr._atomics` and :mod:`.syscalls`, so after an edit there a plain ``cache=True`` would keep loading the old machine code.
+intrinsics of :mod:`dugmr._atomics` and :mod:`.syscalls`, so after an edit there a plain ``cache=True``
+would keep loading the old machine code.
 :class:`DependentLocator` stamps the functions of this subpackage with their file and :data:`DEPENDENCIES`
 together. It wraps numba's own locators (the cache stays where numba would put it) through numba's locator
 list, which is not public API: where that list is missing, :data:`CACHE` is False and the kernels are

@@ -170,6 +170,17 @@ def bench_deploy(run: Path, bundle: Path | None, steps: int, warmup: int, seed: 
     return rows
 
 
+def _print_latency(title: str, rows: list[dict], json_path: Path | None) -> None:
+    """The per-part latency table (median, p99, mean ms) and, when asked, its JSON."""
+    print(f"{title}, {rows[0]['steps']} steps")
+    print("| part | median ms | p99 ms | mean ms |")
+    print("|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['part']} | {r['median_ms']:.2f} | {r['p99_ms']:.2f} | {r['mean_ms']:.2f} |")
+    if json_path:
+        json_path.write_text(json.dumps({"rows": rows, "torch": torch.__version__}, indent=2))
+
+
 def main(argv: list[str] | None = None) -> int:
     from dugmr.cli import root_setting  # conf/config.yaml: the one definition of the validation seed
 
@@ -190,23 +201,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.deploy is not None:
         rows = bench_deploy(args.deploy, args.bundle, max(args.steps, 200), max(args.warmup, 10), args.seed,
                             args.threads)
-        print(f"scan to command at B = 1, {torch.get_num_threads()} thread(s), {rows[0]['steps']} steps")
-        print("| part | median ms | p99 ms | mean ms |")
-        print("|---|---|---|---|")
-        for r in rows:
-            print(f"| {r['part']} | {r['median_ms']:.2f} | {r['p99_ms']:.2f} | {r['mean_ms']:.2f} |")
-        if args.json:
-            args.json.write_text(json.dumps({"rows": rows, "torch": torch.__version__}, indent=2))
+        _print_latency(f"scan to command at B = 1, {torch.get_num_threads()} thread(s)", rows, args.json)
         return 0
     if args.dugm_r is not None:
         rows = bench_dugm_r(args.dugm_r, max(args.steps, 200), args.warmup, args.seed)
-        print(f"DUGM-R live step at B = 1, {torch.get_num_threads()} torch thread(s), {rows[0]['steps']} steps")
-        print("| part | median ms | p99 ms | mean ms |")
-        print("|---|---|---|---|")
-        for r in rows:
-            print(f"| {r['part']} | {r['median_ms']:.2f} | {r['p99_ms']:.2f} | {r['mean_ms']:.2f} |")
-        if args.json:
-            args.json.write_text(json.dumps({"rows": rows, "torch": torch.__version__}, indent=2))
+        _print_latency(f"DUGM-R live step at B = 1, {torch.get_num_threads()} torch thread(s)", rows, args.json)
         return 0
     overrides: dict[str, dict] = {}
     for item in args.set:

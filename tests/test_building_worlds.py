@@ -134,15 +134,22 @@ def test_default_corridors_are_drawn_exactly_as_before_the_building_features():
 
 
 def test_sections_added_later_leave_the_config_hash_alone_at_their_defaults():
-    """A config with the building, encounter and notice_below_speed settings at their defaults hashes as the
-    same config without them (the form of every run made before they existed, so those checkpoints verify);
-    away from their defaults they count."""
+    """A config with the building, encounter, notice_below_speed and per-pedestrian range settings at their
+    defaults hashes as the same config without them (the form of every run made before they existed, so those
+    checkpoints verify); away from their defaults they count."""
     cfg = compose_cfg("stage=nominal", "run_dir=/tmp/unused")
     old = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
     del old.env.world["building"]
     del old.env.pedestrians["encounters"]
     del old.env.pedestrians.animated["notice_below_speed"]
+    del old.env.pedestrians["animated_ranges"]
+    del old.env.pedestrians["reactive_ranges"]
     assert config_hash(old) == config_hash(cfg)
+    for override in (
+        "env.pedestrians.animated_ranges.fov=[90,200]",
+        "env.pedestrians.reactive_ranges.robot_range=[0.5,0.7]",
+    ):
+        assert config_hash(compose_cfg("stage=nominal", "run_dir=/tmp/unused", override)) != config_hash(cfg), override
     assert config_hash(compose_cfg("stage=nominal", "run_dir=/tmp/unused", "env=building")) != config_hash(cfg)
     slow = compose_cfg("stage=nominal", "run_dir=/tmp/unused", "env.pedestrians.animated.notice_below_speed=0.05")
     assert config_hash(slow) != config_hash(cfg)
@@ -529,7 +536,8 @@ def test_building_worlds_step_alike_on_the_torch_and_numba_paths():
     envs = [NavEnv(from_dict(EnvConfig, {**data, "backend": b}), num_envs=8, seed=4) for b in ("torch", "numba")]
     tds = [e.reset() for e in envs]
     s_t, s_n = (e.world_state() for e in envs)
-    for key in ("segments", "seg_mask", "ped_route", "ped_mode", "ped_party", "ped_pause", "start", "goal"):
+    keys = ("segments", "seg_mask", "ped_route", "ped_mode", "ped_party", "ped_pause", "ped_traits", "start", "goal")
+    for key in keys:
         assert torch.equal(s_t[key], s_n[key]), key
     assert (s_t["ped_party"] >= 0).any() and len(set(s_t["ped_mode"][s_t["ped_mask"]].tolist())) > 1
     for _ in range(15):

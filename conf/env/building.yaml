@@ -60,6 +60,21 @@ pedestrians:
     reactive: 0.4
     animated: 0.3
     unaware: 0.3
+  # Perception drawn per pedestrian at every reset (PedestrianConfig.animated_ranges / reactive_ranges): a
+  # broad band around the uncalibrated model (conf/env/corridor.yaml) and the screens of docs/calibration.md,
+  # never centred on the benchmark's calibrated point (the held-out benchmark tasks do not tune training).
+  animated_ranges:
+    robot_strength: [0.5, 4.0]   # m/s^2: from a faint nudge to the reactive pedestrians' full push
+    robot_range: [0.3, 0.6]      # m: the agents' B (0.3) up to the reactive robot B_r (0.6)
+    fov: [90.0, 200.0]           # deg: tunnel vision to a wide human field of view
+    view_range: null             # m: the scalar (4.0); a range adds little beyond fov and delay
+    reaction_delay: [0.0, 1.0]   # s: notices at once to a second late (0-10 steps)
+    stop_distance: [0.0, 1.5]    # m: never stops to stops well short of the robot
+    stop_angle: [60.0, 150.0]    # deg: only a robot straight ahead to one anywhere in front
+    notice_below_speed: null     # m/s: the scalar (noticed at any speed); speed-gating stays a benchmark screen
+  reactive_ranges:
+    robot_strength: [2.0, 6.0]   # m/s^2: about the reactive A_r = 4.0 (pedestrians.robot_strength): weaker and stronger yielders
+    robot_range: [0.45, 0.8]     # m: about the reactive B_r = 0.6: some give a wider berth, some a narrower
   encounters:
     # Someone stops at the junction for 1-5 s (a standing person in the robot's way).
     pause_prob: 0.3

@@ -65,6 +65,18 @@ pedestrians:
     stop_distance: 0.0    # m; > 0: stops while the noticed robot stands on its way within this distance
     stop_angle: 60.0      # deg, full angle about the walking direction that counts as "on its way"
     notice_below_speed: 10.0  # m/s; the robot is noticed only while its executed speed is at most this (10: always)
+  animated_ranges:        # per-pedestrian [low, high] of the animated fields above, drawn at every reset of a
+    robot_strength: null  #   procedural world; null = the scalar for everyone (all null here: conf/env/building.yaml)
+    robot_range: null
+    fov: null
+    view_range: null
+    reaction_delay: null
+    stop_distance: null
+    stop_angle: null
+    notice_below_speed: null
+  reactive_ranges:        # the same for the reactive pedestrians' robot term (robot_strength, robot_range above)
+    robot_strength: null
+    robot_range: null
   encounters:             # procedural pedestrians' scripts (EncounterConfig); all off here: conf/env/building.yaml
     pause_prob: 0.0       # per pedestrian: stops pause_time s at the junction
     pause_time: [1.0, 5.0]

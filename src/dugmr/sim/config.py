@@ -134,6 +134,72 @@ class AnimatedConfig:
         check_range("pedestrians.animated.notice_below_speed", self.notice_below_speed, 0.0, 100.0)
 
 
+# Fields of AnimatedConfig / PedestrianConfig a procedural world may draw per pedestrian (AnimatedRanges,
+# ReactiveRanges), with the allowed range of each (those of AnimatedConfig.validate / PedestrianConfig.validate).
+ANIMATED_LIMITS: dict[str, tuple[float, float]] = {
+    "robot_strength": (0.0, 100.0),
+    "robot_range": (1e-3, 10.0),
+    "fov": (0.0, 360.0),
+    "view_range": (0.0, 100.0),
+    "reaction_delay": (0.0, 60.0),
+    "stop_distance": (0.0, 100.0),
+    "stop_angle": (0.0, 360.0),
+    "notice_below_speed": (0.0, 100.0),
+}
+REACTIVE_LIMITS: dict[str, tuple[float, float]] = {"robot_strength": (0.0, 100.0), "robot_range": (1e-3, 10.0)}
+
+
+def _check_ranges(prefix: str, obj: Any, limits: dict[str, tuple[float, float]]) -> None:
+    for name, (lo, hi) in limits.items():
+        pair = getattr(obj, name)
+        if pair is None:
+            continue
+        if not isinstance(pair, (list, tuple)) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in pair
+        ):
+            raise ConfigError(f"{prefix}.{name} must be null or a [low, high] pair of numbers, got {pair!r}")
+        check_interval(f"{prefix}.{name}", pair, lo, hi)
+
+
+@dataclass
+class AnimatedRanges:
+    """Per-pedestrian ranges of the animated pedestrians' perception (:class:`AnimatedConfig`, same field
+    names): ``null`` = every pedestrian has the scalar of ``pedestrians.animated``; ``[low, high]`` = each
+    pedestrian of a procedural world draws its own value uniformly at every reset (world files keep the
+    scalars). All null by default: nothing is drawn and the simulation is what it was before this section.
+    """
+
+    robot_strength: tuple[float, float] | None = None  # m/s^2
+    robot_range: tuple[float, float] | None = None  # m, > 0
+    fov: tuple[float, float] | None = None  # deg
+    view_range: tuple[float, float] | None = None  # m
+    reaction_delay: tuple[float, float] | None = None  # s
+    stop_distance: tuple[float, float] | None = None  # m
+    stop_angle: tuple[float, float] | None = None  # deg
+    notice_below_speed: tuple[float, float] | None = None  # m/s
+
+    def validate(self) -> None:
+        _check_ranges("pedestrians.animated_ranges", self, ANIMATED_LIMITS)
+
+    def active(self) -> bool:
+        return any(getattr(self, n) is not None for n in ANIMATED_LIMITS)
+
+
+@dataclass
+class ReactiveRanges:
+    """Per-pedestrian ranges of the reactive pedestrians' robot term (``pedestrians.robot_strength`` /
+    ``robot_range``), drawn like :class:`AnimatedRanges`; null = the scalar."""
+
+    robot_strength: tuple[float, float] | None = None  # m/s^2
+    robot_range: tuple[float, float] | None = None  # m, > 0
+
+    def validate(self) -> None:
+        _check_ranges("pedestrians.reactive_ranges", self, REACTIVE_LIMITS)
+
+    def active(self) -> bool:
+        return any(getattr(self, n) is not None for n in REACTIVE_LIMITS)
+
+
 @dataclass
 class EncounterConfig:
     """Scripted behaviour of procedural pedestrians (world files script their own: ``pauses``, ``start_delay``,
@@ -211,6 +277,10 @@ class PedestrianConfig:
     # walker that notices the robot late and little (AnimatedConfig); unaware = ignores the robot.
     modes: ModeMix = field(default_factory=ModeMix)
     animated: AnimatedConfig = field(default_factory=AnimatedConfig)
+    # Procedural worlds only: per-pedestrian ranges of the animated perception and of the reactive robot term,
+    # drawn at every reset (null = the scalars above for everyone).
+    animated_ranges: AnimatedRanges = field(default_factory=AnimatedRanges)
+    reactive_ranges: ReactiveRanges = field(default_factory=ReactiveRanges)
     # Procedural worlds only: pauses, start delays, walking pairs, head-on and crossing pedestrians.
     encounters: EncounterConfig = field(default_factory=EncounterConfig)
 
@@ -239,6 +309,8 @@ class PedestrianConfig:
         check_range("pedestrians.lateral_offset", self.lateral_offset, 0.0, 1.0)
         self.modes.validate()
         self.animated.validate()
+        self.animated_ranges.validate()
+        self.reactive_ranges.validate()
         self.encounters.validate()
         step = self.speed[1] * self.max_speed_factor * dt
         if self.max_count and step >= self.radius[0]:
@@ -504,6 +576,8 @@ class EnvConfig:
 HASH_NEUTRAL_AT_DEFAULT: tuple[tuple[str, str, type], ...] = (
     ("world", "building", BuildingConfig),
     ("pedestrians", "encounters", EncounterConfig),
+    ("pedestrians", "animated_ranges", AnimatedRanges),
+    ("pedestrians", "reactive_ranges", ReactiveRanges),
 )
 # Single fields added the same way (section, subsection, field): at their dataclass default they are left out.
 HASH_NEUTRAL_FIELDS_AT_DEFAULT: tuple[tuple[str, str, str, type], ...] = (

@@ -161,6 +161,35 @@ PED_PARAMS = (
     _P_ANIMATED_COS_HALF_STOP,
     _P_ANIMATED_NOTICE_SPEED,
 ) = range(len(PED_PARAMS))
+# The world state's optional ``ped_traits`` [B, P, len(PED_TRAITS)] (dugmr.sim.pedestrians.draw_traits): per
+# pedestrian values of these PED_PARAMS entries (PedestrianConfig.animated_ranges / reactive_ranges), which
+# then replace the scalars of prm pedestrian by pedestrian. A state without it uses the scalars.
+PED_TRAITS = (
+    "animated_strength",
+    "animated_range",
+    "animated_cos_half_fov",
+    "animated_view_range",
+    "animated_delay",
+    "animated_stop_distance",
+    "animated_cos_half_stop",
+    "animated_notice_speed",
+    "robot_strength",
+    "robot_range",
+)
+(
+    _PT_ANIMATED_STRENGTH,
+    _PT_ANIMATED_RANGE,
+    _PT_ANIMATED_COS_HALF_FOV,
+    _PT_ANIMATED_VIEW_RANGE,
+    _PT_ANIMATED_DELAY,
+    _PT_ANIMATED_STOP_DISTANCE,
+    _PT_ANIMATED_COS_HALF_STOP,
+    _PT_ANIMATED_NOTICE_SPEED,
+    _PT_ROBOT_STRENGTH,
+    _PT_ROBOT_RANGE,
+) = range(len(PED_TRAITS))
+if not set(PED_TRAITS) <= set(PED_PARAMS):  # pragma: no cover - a guard for edits of the tuples above
+    raise RuntimeError(f"sim/kernels.py: PED_TRAITS {PED_TRAITS} must name PED_PARAMS entries")
 _VIEW_SPEED = 0.2  # m/s, dugmr.sim.pedestrians.VIEW_SPEED (spelled here for numba's cache, checked in the tests)
 # ped_mode codes (dugmr.sim.config.PEDESTRIAN_MODES; spelled here for numba's cache, checked in the tests)
 _MODE_REACTIVE, _MODE_ANIMATED, _MODE_UNAWARE = 0, 1, 2
@@ -762,6 +791,7 @@ if AVAILABLE:
         party,
         pause,
         seen,
+        traits,
         seg,
         seg_mask,
         circ,
@@ -787,6 +817,7 @@ if AVAILABLE:
         view, delay = prm[_P_ANIMATED_VIEW_RANGE], prm[_P_ANIMATED_DELAY]
         stop_d, cos_stop = prm[_P_ANIMATED_STOP_DISTANCE], prm[_P_ANIMATED_COS_HALF_STOP]
         notice_v = prm[_P_ANIMATED_NOTICE_SPEED]
+        has_traits = traits.shape[2] > 0  # per-pedestrian values replace the scalars above (PED_TRAITS)
         n_env, n_ped = pos.shape[0], pos.shape[1]
         n_seg, n_circ = seg.shape[1], circ.shape[1]
         for b in range(first, n_env, stride):  # environments first, first + stride, ... (run_chunked)
@@ -823,6 +854,17 @@ if AVAILABLE:
                     o_timer[b, i] = tm
                     o_seen[b, i] = 0.0
                     continue
+                if has_traits:
+                    a_a = traits[b, i, _PT_ANIMATED_STRENGTH]
+                    b_a = traits[b, i, _PT_ANIMATED_RANGE]
+                    cos_fov = traits[b, i, _PT_ANIMATED_COS_HALF_FOV]
+                    view = traits[b, i, _PT_ANIMATED_VIEW_RANGE]
+                    delay = traits[b, i, _PT_ANIMATED_DELAY]
+                    stop_d = traits[b, i, _PT_ANIMATED_STOP_DISTANCE]
+                    cos_stop = traits[b, i, _PT_ANIMATED_COS_HALF_STOP]
+                    notice_v = traits[b, i, _PT_ANIMATED_NOTICE_SPEED]
+                    a_r = traits[b, i, _PT_ROBOT_STRENGTH]
+                    b_r = traits[b, i, _PT_ROBOT_RANGE]
                 # Waypoint logic (same order as the torch reference).
                 tx = route[b, i, w_i, 0] - px
                 ty = route[b, i, w_i, 1] - py
@@ -969,6 +1011,7 @@ if AVAILABLE:
         party,
         pause,
         seen,
+        traits,
         seg,
         seg_mask,
         circ,
@@ -1004,6 +1047,7 @@ if AVAILABLE:
                 party,
                 pause,
                 seen,
+                traits,
                 seg,
                 seg_mask,
                 circ,
@@ -1224,6 +1268,8 @@ def ped_step(
     party = state["ped_party"] if "ped_party" in state else torch.full((b, p), -1, dtype=torch.long)
     pause = state["ped_pause"] if "ped_pause" in state else torch.zeros(state["ped_route"].shape[:3])
     seen = state["ped_seen"] if "ped_seen" in state else torch.zeros(b, p)
+    # per-pedestrian PED_TRAITS values where the world drew them (a zero-width array: the scalars of prm)
+    traits = state["ped_traits"] if "ped_traits" in state else torch.zeros(b, p, 0)
     # the robot's executed linear speed (AnimatedConfig.notice_below_speed); 0 for a state without a command
     robot_v = state["command"][:, 0].abs().contiguous() if "command" in state else torch.zeros(b)
     run_chunked(
@@ -1245,6 +1291,7 @@ def ped_step(
         _np(party),
         _np(pause),
         _np(seen),
+        _np(traits),
         _np(state["segments"]),
         _np(state["seg_mask"]),
         _np(state["circles"]),

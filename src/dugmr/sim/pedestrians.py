@@ -25,7 +25,7 @@ import torch
 
 from dugmr._numba import pack_params
 from dugmr.sim import kernels
-from dugmr.sim.config import PEDESTRIAN_MODES, AnimatedConfig, PedestrianConfig
+from dugmr.sim.config import PEDESTRIAN_MODES, PedestrianConfig
 from dugmr.sim.geometry import closest_point_on_segments
 
 REACTIVE, ANIMATED, UNAWARE = (PEDESTRIAN_MODES.index(m) for m in ("reactive", "animated", "unaware"))
@@ -43,34 +43,37 @@ def _evade(n: torch.Tensor, k: float) -> torch.Tensor:
     return torch.stack([n[..., 0] - k * n[..., 1], n[..., 1] + k * n[..., 0]], dim=-1)
 
 
+Param = float | torch.Tensor  # a scalar of the config, or [B, P] per-pedestrian values (state["ped_traits"])
+
+
 def _notice(
     state: dict[str, torch.Tensor],
     heading: torch.Tensor,  # [B, P, 2] unit
     n_r: torch.Tensor,  # [B, P, 2] unit, from the robot to the pedestrian
     d_r: torch.Tensor,  # [B, P] centre distance
     mask: torch.Tensor,  # [B, P] real pedestrians (padding keeps 0)
-    an: AnimatedConfig,
+    an: dict[str, Param],  # the animated_* entries of kernels.PED_PARAMS / PED_TRAITS
     dt: float,
 ) -> torch.Tensor:
     """Whether each pedestrian has had the robot in its forward field of view (within ``view_range``), moving
     no faster than ``notice_below_speed``, for at least ``reaction_delay`` s without a break; updates
     ``state["ped_seen"]`` (s of continuous sight). The robot's speed: ``state["command"]``'s executed v."""
     cos_phi = -(heading * n_r).sum(-1)
-    in_view = (cos_phi >= math.cos(math.radians(an.fov) / 2)) & (d_r <= an.view_range)
+    in_view = (cos_phi >= an["animated_cos_half_fov"]) & (d_r <= an["animated_view_range"])
     if "command" in state:
-        in_view = in_view & (state["command"][:, :1].abs() <= an.notice_below_speed)
+        in_view = in_view & (state["command"][:, :1].abs() <= an["animated_notice_speed"])
     seen = state.get("ped_seen")
     seen = torch.zeros_like(d_r) if seen is None else seen
     seen = torch.where(in_view & mask, seen + dt, torch.zeros_like(seen))
     state["ped_seen"] = seen
-    return in_view & (seen >= an.reaction_delay - 1e-6)  # the 1e-6: a delay of n steps is n steps, not n + 1
+    return in_view & (seen >= an["animated_delay"] - 1e-6)  # the 1e-6: a delay of n steps is n steps, not n + 1
 
 
-def ped_params(cfg: PedestrianConfig) -> np.ndarray:
-    """The social-force constants for :func:`dugmr.sim.kernels.ped_step`: slot ``kernels.PED_PARAMS.index(n)``
-    holds the field ``n`` of ``cfg`` (a new constant: see the comment at ``PED_PARAMS``)."""
+def _scalar_params(cfg: PedestrianConfig) -> dict[str, float]:
+    """The :data:`kernels.PED_TRAITS` entries of ``cfg``'s scalars (the field of view and the stop angle as the
+    cosines of their half angles)."""
     an = cfg.animated
-    derived = {
+    return {
         "animated_strength": an.robot_strength,
         "animated_range": an.robot_range,
         "animated_cos_half_fov": math.cos(math.radians(an.fov) / 2),
@@ -79,7 +82,56 @@ def ped_params(cfg: PedestrianConfig) -> np.ndarray:
         "animated_stop_distance": an.stop_distance,
         "animated_cos_half_stop": math.cos(math.radians(an.stop_angle) / 2),
         "animated_notice_speed": an.notice_below_speed,
+        "robot_strength": cfg.robot_strength,
+        "robot_range": cfg.robot_range,
     }
+
+
+# kernels.PED_TRAITS entry -> (ranges section, field, whether the field is an angle stored as cos(half angle))
+_TRAIT_SOURCES: dict[str, tuple[str, str, bool]] = {
+    "animated_strength": ("animated_ranges", "robot_strength", False),
+    "animated_range": ("animated_ranges", "robot_range", False),
+    "animated_cos_half_fov": ("animated_ranges", "fov", True),
+    "animated_view_range": ("animated_ranges", "view_range", False),
+    "animated_delay": ("animated_ranges", "reaction_delay", False),
+    "animated_stop_distance": ("animated_ranges", "stop_distance", False),
+    "animated_cos_half_stop": ("animated_ranges", "stop_angle", True),
+    "animated_notice_speed": ("animated_ranges", "notice_below_speed", False),
+    "robot_strength": ("reactive_ranges", "robot_strength", False),
+    "robot_range": ("reactive_ranges", "robot_range", False),
+}
+
+
+def traits_active(cfg: PedestrianConfig) -> bool:
+    """Whether ``cfg`` draws per-pedestrian values (a range in ``animated_ranges`` or ``reactive_ranges``)."""
+    return cfg.animated_ranges.active() or cfg.reactive_ranges.active()
+
+
+def draw_traits(cfg: PedestrianConfig, k: int, p: int, gen: torch.Generator) -> torch.Tensor:
+    """Per-pedestrian values [k, p, len(kernels.PED_TRAITS)] (float32) of the ranged parameters: each one
+    uniform in its ``[low, high]`` (one draw per pedestrian and parameter, all of them from one
+    ``torch.rand`` in float64, also for parameters without a range, so the stream does not depend on which
+    are ranged), else the scalar. Angles are stored as ``cos(angle / 2)``, as the kernels read them; a
+    zero-width range ``[x, x]`` gives exactly the scalar ``x``."""
+    scalars = _scalar_params(cfg)
+    u = torch.rand(k, p, len(kernels.PED_TRAITS), generator=gen, dtype=torch.float64)
+    cols = []
+    for j, name in enumerate(kernels.PED_TRAITS):
+        section, fld, angle = _TRAIT_SOURCES[name]
+        pair = getattr(getattr(cfg, section), fld)
+        if pair is None:
+            cols.append(torch.full((k, p), scalars[name], dtype=torch.float64))
+            continue
+        lo, hi = float(pair[0]), float(pair[1])
+        v = lo + (hi - lo) * u[..., j]
+        cols.append(torch.cos(torch.deg2rad(v) / 2) if angle else v)
+    return torch.stack(cols, dim=-1).to(torch.float32)
+
+
+def ped_params(cfg: PedestrianConfig) -> np.ndarray:
+    """The social-force constants for :func:`dugmr.sim.kernels.ped_step`: slot ``kernels.PED_PARAMS.index(n)``
+    holds the field ``n`` of ``cfg`` (a new constant: see the comment at ``PED_PARAMS``)."""
+    derived = _scalar_params(cfg)
     values = {n: derived[n] if n in derived else getattr(cfg, n) for n in kernels.PED_PARAMS}
     return pack_params(kernels.PED_PARAMS, values, "ped_params")
 
@@ -140,8 +192,12 @@ def step_pedestrians(
     # its geometry and whether an animated pedestrian has noticed it, before the preferred velocity, which an
     # animated pedestrian that has the robot on its way ahead sets to 0 (AnimatedConfig.stop_distance).
     mode = state.get("ped_mode")
-    an = cfg.animated
-    robot_terms = cfg.robot_strength > 0 or mode is not None
+    # the perception constants: the config's scalars, or per pedestrian where the world drew them
+    prm: dict[str, Param] = dict(_scalar_params(cfg))
+    traits = state.get("ped_traits")
+    if traits is not None:
+        prm.update({name: traits[..., j] for j, name in enumerate(kernels.PED_TRAITS)})
+    robot_terms = cfg.robot_strength > 0 or mode is not None or traits is not None
     stop = torch.zeros_like(mask)
     if robot_terms:
         diff_r = pos - robot_xy[:, None, :]
@@ -151,9 +207,9 @@ def step_pedestrians(
             # a pedestrian looks where it walks, or, slower than VIEW_SPEED (stopping, standing), towards its
             # next waypoint: the direction of a near-zero velocity is noise
             look = torch.where(speed > VIEW_SPEED, heading, e)
-            noticed = (mode == ANIMATED) & _notice(state, look, n_r, d_r, mask, an, dt)
-            ahead = -(e * n_r).sum(-1) >= math.cos(math.radians(an.stop_angle) / 2)
-            stop = noticed & (d_r <= an.stop_distance) & ahead
+            noticed = (mode == ANIMATED) & _notice(state, look, n_r, d_r, mask, prm, dt)
+            ahead = -(e * n_r).sum(-1) >= prm["animated_cos_half_stop"]
+            stop = noticed & (d_r <= prm["animated_stop_distance"]) & ahead
     v0 = torch.where((state["ped_timer"] > 0) | stop, torch.zeros_like(state["ped_speed"]), state["ped_speed"])
     acc = (v0[..., None] * e - vel) / cfg.tau
 
@@ -172,11 +228,11 @@ def step_pedestrians(
     # The robot's social force, by mode.
     if robot_terms:
         if mode is None:  # a state without modes: every pedestrian reactive
-            mag_r = cfg.robot_strength * torch.exp((radius + robot_radius - d_r) / cfg.robot_range)
+            mag_r = prm["robot_strength"] * torch.exp((radius + robot_radius - d_r) / prm["robot_range"])
         else:
-            strength = torch.where(mode == REACTIVE, cfg.robot_strength, 0.0)
-            strength = torch.where(noticed, an.robot_strength, strength)
-            rng = torch.where(mode == ANIMATED, an.robot_range, cfg.robot_range)
+            strength = torch.where(mode == REACTIVE, prm["robot_strength"], 0.0)
+            strength = torch.where(noticed, prm["animated_strength"], strength)
+            rng = torch.where(mode == ANIMATED, prm["animated_range"], prm["robot_range"])
             mag_r = strength * torch.exp((radius + robot_radius - d_r) / rng)
         acc = acc + (mag_r * _anisotropy(heading, -n_r, cfg.anisotropy))[..., None] * _evade(n_r, cfg.evasion)
 

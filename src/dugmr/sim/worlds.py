@@ -18,6 +18,8 @@ C static circles, P pedestrian slots, W waypoints per route, all padded; masks s
     ped_start_delay [k, P]      s standing at the start before walking
     ped_mode       [k, P]       int, behaviour mode: index into dugmr.sim.config.PEDESTRIAN_MODES
     ped_party      [k, P]       int, walking group (-1 = alone): members do not repel each other
+    ped_traits     [k, P, T]    optional: per-pedestrian perception values (dugmr.sim.kernels.PED_TRAITS),
+                                 procedural worlds with pedestrians.animated_ranges / reactive_ranges only
     ped_mask       [k, P]       bool
     start          [k, 3]       robot x, y, yaw
     goal           [k, 2]       final goal x, y
@@ -44,6 +46,7 @@ from dugmr.errors import WorldFileError
 from dugmr.sim import world_checks
 from dugmr.sim.config import FURNITURE, PEDESTRIAN_MODES, EnvConfig, ModeMix, ProceduralWorldConfig
 from dugmr.sim.geometry import distance_to_circles, distance_to_segments
+from dugmr.sim.pedestrians import draw_traits, traits_active
 
 # Cardinal directions of arm slots: +x, +y, -x, -y.
 _DIRS = torch.tensor([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
@@ -185,6 +188,9 @@ class ProceduralCorridors:
             peds = self._pedestrians(has_arm, half, length, start_xy, goal, blobs, gen)
         else:
             peds = self._building_pedestrians(has_arm, half, length, start_xy, goal, blobs, lay, gen)
+        pc = self.cfg.pedestrians
+        if traits_active(pc):  # drawn only when a range is set: without one the stream is what it was
+            peds["ped_traits"] = draw_traits(pc, k, peds["ped_mask"].shape[1], gen)
         extent = w.arm_length[1] + 0.5
         origin = torch.full((k, 2), -extent)
         return TensorDict(

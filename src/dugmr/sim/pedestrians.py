@@ -148,7 +148,9 @@ def step_pedestrians(
 
     ``ped_pos``, ``ped_vel``, ``ped_wp`` (int, waypoint index), ``ped_dir`` (+1 / -1), ``ped_timer`` (s of
     pause left), and the world's ``ped_route``, ``ped_route_len``, ``ped_speed``, ``ped_radius``,
-    ``ped_wait``, ``ped_mask``, ``segments``, ``seg_mask``, ``circles``, ``circ_mask``.
+    ``ped_wait``, ``ped_mask``, ``segments``, ``seg_mask``, ``circles``, ``circ_mask``; optionally
+    ``ped_traits`` [B, P, len(kernels.PED_TRAITS)] (:func:`draw_traits`), per-pedestrian values that replace
+    the config's scalars of those parameters.
     """
     pos, vel = state["ped_pos"], state["ped_vel"]
     b, p = pos.shape[:2]

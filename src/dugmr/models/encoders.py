@@ -74,9 +74,19 @@ class GridEncoder(nn.Module):
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, out), activation(act))
         self.in_channels, self.size, self.out_dim = in_channels, size, out
 
+    # With gradients on (the PPO/RVF updates) the input goes channels-last: oneDNN's weight gradient of the
+    # 4 x 4 / 4 patch convolution over [512, C, 64, 64] is 2-3x faster in that layout (a whole DUGM PPO update
+    # 2x: docs/training.md, "Throughput"; scripts/bench_update.py). The function is the same up to the order
+    # of float sums; inference (collection, evaluation, deployment) keeps NCHW, which is as fast there.
+    channels_last_backward: bool = True
+
     def forward(self, grid: torch.Tensor) -> torch.Tensor:
         x, batch = _flatten_batch(grid, 3)
-        return self.head(self.conv(x.float())).reshape(*batch, self.out_dim)
+        if self.channels_last_backward and torch.is_grad_enabled() and x.shape[0] > 1:
+            x = x.to(torch.float32, memory_format=torch.channels_last)
+        else:
+            x = x.float()
+        return self.head(self.conv(x)).reshape(*batch, self.out_dim)
 
 
 class HistoryEncoder(nn.Module):

@@ -134,19 +134,24 @@ def fixed_inflation(mean: torch.Tensor, valid: torch.Tensor, cfg: PredictionConf
 
 
 def rasterize_dense(g: Gaussians, grid: GridConfig, chi2_max: float) -> torch.Tensor:
-    """Reference D_t [B, N, N]: every Gaussian at every cell (memory B*M*T*N*N; tests only)."""
-    cells = cell_centres(grid, g.mu.device).to(g.mu.dtype).reshape(1, 1, 1, -1, 2)  # [1,1,1,NN,2]
-    d = cells - g.mu[..., None, :]  # [B, M, T, NN, 2]
-    e_par = g.e_par[:, :, None, None, :]
+    """Reference D_t [B, N, N]: every valid Gaussian at every cell (memory K*T*N*N for K valid tracks; tests
+    and non-CPU devices). Only valid tracks are evaluated (most of the tracker's 96 slots are empty), then
+    the per-track maxima are reduced into their environment's grid: the same maximum as over all slots."""
+    b, n = g.mu.shape[0], grid.size
+    env, slot = torch.nonzero(g.valid, as_tuple=True)
+    out = torch.zeros(b, n * n, dtype=g.mu.dtype, device=g.mu.device)
+    if env.numel() == 0:
+        return out.reshape(b, n, n)
+    cells = cell_centres(grid, g.mu.device).to(g.mu.dtype).reshape(1, 1, -1, 2)  # [1, 1, NN, 2]
+    mu = g.mu[env, slot]  # [K, T, 2]
+    d = cells - mu[:, :, None, :]  # [K, T, NN, 2]
+    e_par = g.e_par[env, slot][:, None, None, :]
     a_par = (d * e_par).sum(-1)
     a_perp = d[..., 1] * e_par[..., 0] - d[..., 0] * e_par[..., 1]
-    delta2 = a_par**2 / g.var_par[..., None] + a_perp**2 / g.var_perp[..., None]
-    keep = (delta2 <= chi2_max) & g.valid[:, :, None, None]
-    val = torch.where(keep, torch.exp(-0.5 * delta2), torch.zeros_like(delta2))
-    b, n = g.mu.shape[0], grid.size
-    if val.shape[1] == 0:
-        return torch.zeros(b, n, n, dtype=g.mu.dtype, device=g.mu.device)
-    return val.amax(dim=(1, 2)).reshape(b, n, n)
+    delta2 = a_par**2 / g.var_par[env, slot][..., None] + a_perp**2 / g.var_perp[env, slot][..., None]
+    val = torch.where(delta2 <= chi2_max, torch.exp(-0.5 * delta2), torch.zeros_like(delta2)).amax(dim=1)
+    out.scatter_reduce_(0, env[:, None].expand_as(val), val, reduce="amax")  # zeros stay where nothing is
+    return out.reshape(b, n, n)
 
 
 if NUMBA:

@@ -90,6 +90,15 @@ def test_unknown_field_is_named():
         ({"kalman": {"manoeuvre_accel_std": 0.1}}, r"kalman\.manoeuvre_accel_std.*\[0\.3, 100"),  # below the quiet
         ({"kalman": {"manoeuvre_enter": 0.0}}, r"kalman\.manoeuvre_enter"),
         ({"kalman": {"manoeuvre_leave": 1.0}}, r"kalman\.manoeuvre_leave"),
+        ({"kalman": {"turn_rate": -10.0}}, r"kalman\.turn_rate.*\[0(\.0)?, 720"),
+        ({"kalman": {"turn_rate": 1000.0}}, r"kalman\.turn_rate"),
+        ({"kalman": {"turn_accel_std": 0.0}}, r"kalman\.turn_accel_std"),
+        ({"kalman": {"turn_enter": 0.5}}, r"kalman\.turn_enter"),
+        ({"kalman": {"turn_leave": 0.0}}, r"kalman\.turn_leave"),
+        (
+            {"kalman": {"turn_rate": 90.0, "manoeuvre_enter": 0.5, "turn_enter": 0.25}},
+            r"kalman\.manoeuvre_enter \+ 2 \* kalman\.turn_enter",
+        ),
         ({"association": {"hidden_gate_max_dist": 0.0}}, r"association\.hidden_gate_max_dist"),
         ({"association": {"reacquire_keep_velocity": "yes"}}, r"association\.reacquire_keep_velocity"),
     ],

@@ -144,7 +144,7 @@ def test_reset_kernel_equals_track_state_reset(mask):
     ref, got = _scrambled_state(5, 4, 10, seed=3), _scrambled_state(5, 4, 10, seed=3)
     before = ref.clone()
     ref.reset_(m)
-    perception_kernels.reset((None,) * 5 + tuple(t.numpy() for t in (getattr(got, k) for k in _STATE_ORDER)), m)
+    perception_kernels.reset((None,) * 6 + tuple(t.numpy() for t in (getattr(got, k) for k in _STATE_ORDER)), m)
     empty = TrackState.empty(5, 4, 10)
     rows = torch.ones(5, dtype=torch.bool) if m is None else m
     for k, v in got.tensors().items():
@@ -158,10 +158,15 @@ def test_reset_kernel_equals_track_state_reset(mask):
 FEW_SLOTS = {"max_tracks": 6, "association": {"report_max_misses": 2}}
 # A wide stitching reach, so that newly confirmed tracks take hidden tracks' ids (the test asserts some do).
 STITCH = {"association": {"report_max_misses": 2, "stitch_growth": 3.0, "stitch_max_dist": 3.0, "stitch_max_dv": 3.0}}
+# The IMM with the two coordinated-turn models (four models per track), and with the turns but no manoeuvre model.
+TURNS = {"kalman": {"turn_rate": 90.0, "turn_enter": 0.02, "turn_leave": 0.1}}
+TURNS_ONLY = {"kalman": {"turn_rate": 120.0, "manoeuvre_accel_std": 0.0}}
 
 
 @pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
-@pytest.mark.parametrize("cfg", [{}, FEW_SLOTS, STITCH], ids=["default", "few_slots", "stitch"])
+@pytest.mark.parametrize(
+    "cfg", [{}, FEW_SLOTS, STITCH, TURNS, TURNS_ONLY], ids=["default", "few_slots", "stitch", "turns", "turns_only"]
+)
 def test_numba_kernel_equals_torch_reference(inputs, cfg):
     fast, ref = TrackerCore({**cfg, "backend": "numba"}), TrackerCore({**cfg, "backend": "torch"})
     moved = TrackerCore({**cfg, "backend": "torch"})  # the reference on perturbed inputs (the exactness precondition)

@@ -40,6 +40,10 @@ kalman:
   manoeuvre_accel_std: 2.5
   manoeuvre_enter: 0.02
   manoeuvre_leave: 0.1
+  turn_rate: 0.0
+  turn_accel_std: 0.5
+  turn_enter: 0.01
+  turn_leave: 0.1
   meas_std: 0.015
   meas_std_per_m: 0.002
   init_pos_std: 0.0

@@ -141,6 +141,17 @@ class KalmanConfig:
     manoeuvre_accel_std: float = 2.5  # m/s^2, the manoeuvre model; 0: off
     manoeuvre_enter: float = 0.02  # per scan, quiet -> manoeuvre
     manoeuvre_leave: float = 0.1  # per scan, manoeuvre -> quiet
+    # Coordinated-turn models (Bar-Shalom, Li and Kirubarajan 2001, sec. 11.7; Li and Jilkov 2003): two more
+    # models of the fixed turn rates +turn_rate and -turn_rate, linear in (x, y, vx, vy) for a fixed rate, so
+    # the IMM's mixing stays exact. A straight walker's quiet model and a turning walker's turn model then
+    # both fit within a scan or two, instead of one manoeuvre model that is entered for turns as well as for
+    # stops (docs/tracking.md, "Fourth pass"). A track leaves the quiet model for each turn model with
+    # probability turn_enter per scan and returns with turn_leave; the manoeuvre and the turn models do not
+    # switch into each other directly. 0: off (the two constant-velocity models alone).
+    turn_rate: float = 0.0  # deg/s
+    turn_accel_std: float = 0.5  # m/s^2, white-acceleration process noise of the turn models
+    turn_enter: float = 0.01  # per scan, quiet -> each turn model
+    turn_leave: float = 0.1  # per scan, turn model -> quiet
     # The white part of the centre error is 0.004-0.015 m (scripted scenes; see centre_bias_std for the
     # rest). 0.02 + 0.003 / m described all of the error as white: the filter then smoothed what does not
     # average out and told the quiet and the manoeuvre model apart worse (velocity NEES 0.14 on straight
@@ -172,6 +183,18 @@ class KalmanConfig:
         # Open ends keep both models' predicted probabilities positive (the IMM divides by them).
         check_range("kalman.manoeuvre_enter", self.manoeuvre_enter, 0.0, 1.0, lo_open=True, hi_open=True)
         check_range("kalman.manoeuvre_leave", self.manoeuvre_leave, 0.0, 1.0, lo_open=True, hi_open=True)
+        check_range("kalman.turn_rate", self.turn_rate, 0.0, 720.0)
+        check_range("kalman.turn_accel_std", self.turn_accel_std, 0.0, 100.0, lo_open=True)
+        check_range("kalman.turn_enter", self.turn_enter, 0.0, 0.5, lo_open=True, hi_open=True)
+        check_range("kalman.turn_leave", self.turn_leave, 0.0, 1.0, lo_open=True, hi_open=True)
+        if self.turn_rate > 0.0:
+            # The quiet model's row of the Markov chain: what it leaves for the others must be below 1.
+            out = (self.manoeuvre_enter if self.manoeuvre_accel_std != 0.0 else 0.0) + 2 * self.turn_enter
+            if not out < 1.0:
+                raise ConfigError(
+                    f"kalman.manoeuvre_enter + 2 * kalman.turn_enter = {out:g} must be below 1 (the quiet "
+                    "model's switching probabilities per scan)"
+                )
         check_range("kalman.meas_std", self.meas_std, 0.0, 10.0, lo_open=True)
         check_range("kalman.meas_std_per_m", self.meas_std_per_m, 0.0, 1.0)
         check_range("kalman.init_pos_std", self.init_pos_std, 0.0, 10.0)

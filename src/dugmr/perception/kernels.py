@@ -45,8 +45,8 @@ _F_NAMES = (
     "radius_min", "radius_max", "meas_std", "meas_std_per_m", "init_pos_std", "init_vel_std", "gate_chi2",
     "gate_max_dist", "birth_min_dist", "moving_dist", "moving_speed", "moving_chi2", "dt", "straight_min_width",
     "motion_grace", "fit_radius", "map_res", "map_fraction", "split_min_width", "split_max_width", "split_prom",
-    "split_window", "split_reach", "split_min_piece", "split_part", "split_round", "reacquire_dist", "q_quiet",
-    "q_man", "p_enter", "p_leave", "mu0", "hidden_gate_dist", "bias_var", "stitch_growth", "stitch_max_dist",
+    "split_window", "split_reach", "split_min_piece", "split_part", "split_round", "reacquire_dist",
+    "hidden_gate_dist", "bias_var", "stitch_growth", "stitch_max_dist",
     "stitch_max_dv",
 )
 _I_NAMES = (
@@ -60,8 +60,8 @@ _I_NAMES = (
  _RADIUS_MAX, _MEAS_STD, _MEAS_STD_PER_M, _INIT_POS_STD, _INIT_VEL_STD, _GATE_CHI2, _GATE_MAX_DIST,
  _BIRTH_MIN_DIST, _MOVING_DIST, _MOVING_SPEED, _MOVING_CHI2, _DT, _STRAIGHT_MIN_WIDTH, _MOTION_GRACE,
  _FIT_RADIUS, _MAP_RES, _MAP_FRACTION, _SPLIT_MIN_WIDTH, _SPLIT_MAX_WIDTH, _SPLIT_PROM, _SPLIT_WINDOW, _SPLIT_REACH,
- _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND, _REACQUIRE_DIST, _Q_QUIET, _Q_MAN, _P_ENTER, _P_LEAVE, _MU0,
- _HIDDEN_GATE_DIST, _BIAS_VAR, _STITCH_GROWTH, _STITCH_MAX_DIST, _STITCH_MAX_DV) = range(
+ _SPLIT_MIN_PIECE, _SPLIT_PART, _SPLIT_ROUND, _REACQUIRE_DIST, _HIDDEN_GATE_DIST, _BIAS_VAR, _STITCH_GROWTH,
+ _STITCH_MAX_DIST, _STITCH_MAX_DV) = range(
     len(_F_NAMES)
 )
 (_MAX_GAP_BEAMS, _MIN_POINTS, _MAX_POINTS, _MAX_CLUSTERS, _BIRTH_HITS, _MAX_MISSES, _REQUIRE_MOTION, _FIT_ITERS,
@@ -73,10 +73,7 @@ _I_NAMES = (
 
 def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
     """The configuration as the kernel's float64 and int64 parameter vectors."""
-    from dugmr.perception.tracking import mode_params, mode_prior
-
     c, k, a, sm = cfg.clustering, cfg.kalman, cfg.association, cfg.static_map
-    q_quiet, q_man, p_enter, p_leave = mode_params(cfg)
     fv = {
         "range_max": cfg.range_max, "lambda": math.radians(c.lambda_deg), "sigma_r": c.sigma_r,
         "min_break": c.min_break, "min_width": c.min_width, "max_width": c.max_width,
@@ -89,8 +86,8 @@ def params(cfg: TrackerConfig) -> tuple[np.ndarray, np.ndarray]:
         "map_res": sm.resolution, "map_fraction": sm.fraction, "split_min_width": c.split_min_width,
         "split_max_width": c.split_max_width, "split_prom": c.split_prominence, "split_window": c.split_window,
         "split_reach": c.split_reach, "split_min_piece": c.split_min_piece, "split_part": c.split_part_width,
-        "split_round": c.split_round_ratio, "reacquire_dist": a.reacquire_dist, "q_quiet": q_quiet, "q_man": q_man,
-        "p_enter": p_enter, "p_leave": p_leave, "mu0": mode_prior(cfg), "hidden_gate_dist": a.hidden_gate_max_dist,
+        "split_round": c.split_round_ratio, "reacquire_dist": a.reacquire_dist,
+        "hidden_gate_dist": a.hidden_gate_max_dist,
         "bias_var": k.centre_bias_std**2, "stitch_growth": a.stitch_growth, "stitch_max_dist": a.stitch_max_dist,
         "stitch_max_dv": a.stitch_max_dv,
     }
@@ -112,6 +109,7 @@ _CELL_OFFSET = float(2**20)
 # field contiguous over all B x M slots; these are the fields' offsets in floats per slot.
 _F_MEAN, _F_COV, _F_AGE, _F_ODOM, _F_SLOT = 0, 4, 20, 21, 25
 _NEVER = -(2**30)  # tracking._NEVER
+_MAX_MODELS = 4  # the IMM's models at most (tracking.model_set: quiet, manoeuvre, two turns)
 
 if AVAILABLE:
 
@@ -431,85 +429,131 @@ if AVAILABLE:
         misses[b, i] = 0
         age[b, i] = 0
         tid[b, i] = -1
-        mu[b, i] = 0.0
+        nmod = mu.shape[2]
+        for j in range(nmod):
+            mu[b, i, j] = 0.0
         for r_ in range(4):
             x[b, i, r_] = 0.0
-            xm[b, i, 0, r_] = 0.0
-            xm[b, i, 1, r_] = 0.0
+            for j in range(nmod):
+                xm[b, i, j, r_] = 0.0
             for c_ in range(4):
-                p[b, i, r_, c_] = 1.0 if r_ == c_ else 0.0
-                pm[b, i, 0, r_, c_] = 1.0 if r_ == c_ else 0.0
-                pm[b, i, 1, r_, c_] = 1.0 if r_ == c_ else 0.0
+                e = 1.0 if r_ == c_ else 0.0
+                p[b, i, r_, c_] = e
+                for j in range(nmod):
+                    pm[b, i, j, r_, c_] = e
         birth[b, i, 0] = 0.0
         birth[b, i, 1] = 0.0
 
     @njit(cache=True, inline="always")
-    def _merge(x0, p0, x1, p1, w, xo, po, d):  # pragma: no cover
-        """kalman.merge into ``xo``, ``po`` (neither an input; ``d``: 4 floats of scratch). The upper triangle,
-        mirrored: the covariances are symmetric."""
-        v = w * (1.0 - w)
+    def _merge(xmi, pmi, w, xo, po, d):  # pragma: no cover
+        """kalman.merge of the model estimates ``xmi`` [K, 4], ``pmi`` [K, 4, 4] with the weights ``w`` [>= K]
+        into ``xo``, ``po`` (neither an input; ``d``: [>= K, 4] scratch). The upper triangle, mirrored: the
+        covariances are symmetric."""
+        nmod = xmi.shape[0]
         for r_ in range(4):
-            d[r_] = x1[r_] - x0[r_]
-            xo[r_] = x0[r_] + w * d[r_]
-        for r_ in range(4):
-            for c_ in range(r_, 4):
-                val = (1.0 - w) * p0[r_, c_] + w * p1[r_, c_] + v * (d[r_] * d[c_])
-                po[r_, c_] = val
-                po[c_, r_] = val
-
-    @njit(cache=True, inline="always")
-    def _predict(xi, pi, dt, q, qmat):  # pragma: no cover
-        """kalman.predict in place, written out for F = [[I, dt I], [0, I]] and Q = q Q_1."""
-        xi[0] += dt * xi[2]
-        xi[1] += dt * xi[3]
-        for c_ in range(4):
-            pi[0, c_] += dt * pi[2, c_]
-            pi[1, c_] += dt * pi[3, c_]
-        for r_ in range(4):
-            pi[r_, 0] += dt * pi[r_, 2]
-            pi[r_, 1] += dt * pi[r_, 3]
-            for c_ in range(4):
-                pi[r_, c_] += q * qmat[r_, c_]
-
-    @njit(cache=True, inline="always")
-    def _imm_predict(  # pragma: no cover
-        xi, pi, xmi, pmi, mu, b, i, dt, q_quiet, q_man, p_enter, p_leave, qmat, xs, ps,
-    ):
-        """kalman.imm_predict of one track: model predictions into ``xmi``, ``pmi``, the predicted manoeuvre
-        probability into ``mu[b, i]``, the combined prediction into ``xi``, ``pi`` (``xs``, ``ps``: scratch)."""
-        w = mu[b, i]
-        c0 = w * p_leave + (1.0 - w) * (1.0 - p_enter)
-        c1 = w * (1.0 - p_leave) + (1.0 - w) * p_enter
-        # Mixing (kalman.merge of the two estimates with each model's weight), both models in one pass, in
-        # place: each upper-triangle element is read before either output writes it.
-        wa = w * p_leave / c0
-        wb = w * (1.0 - p_leave) / c1
-        va = wa * (1.0 - wa)
-        vb = wb * (1.0 - wb)
-        d = xs[0]
-        x0 = xmi[0]
-        x1 = xmi[1]
-        for r_ in range(4):
-            d[r_] = x1[r_] - x0[r_]
-            x1[r_] = x0[r_] + wb * d[r_]
-            x0[r_] = x0[r_] + wa * d[r_]
-        p0 = pmi[0]
-        p1 = pmi[1]
+            acc = 0.0
+            for j in range(nmod):
+                acc += w[j] * xmi[j, r_]
+            xo[r_] = acc
+        for j in range(nmod):
+            for r_ in range(4):
+                d[j, r_] = xmi[j, r_] - xo[r_]
         for r_ in range(4):
             for c_ in range(r_, 4):
-                a0 = p0[r_, c_]
-                a1 = p1[r_, c_]
-                dd = d[r_] * d[c_]
-                va_ = (1.0 - wa) * a0 + wa * a1 + va * dd
-                vb_ = (1.0 - wb) * a0 + wb * a1 + vb * dd
-                p0[r_, c_] = va_
-                p0[c_, r_] = va_
-                p1[r_, c_] = vb_
-                p1[c_, r_] = vb_
-        _predict(x0, p0, dt, q_quiet, qmat)
-        _predict(x1, p1, dt, q_man, qmat)
-        _merge(x0, p0, x1, p1, c1, xi, pi, d)
-        mu[b, i] = c1
+                acc = 0.0
+                for j in range(nmod):
+                    acc += w[j] * (pmi[j, r_, c_] + d[j, r_] * d[j, c_])
+                po[r_, c_] = acc
+                po[c_, r_] = acc
+
+    @njit(cache=True, inline="always")
+    def _predict(x0, p0, f, q, xo, po, t):  # pragma: no cover
+        """kalman.predict of one model from ``x0``, ``p0`` into ``xo``, ``po`` (``t``: 4 x 4 scratch), written
+        out for the block form every model has, ``F = [[I, A], [0, C]]`` (constant velocity: ``A = dt I``,
+        ``C = I``; coordinated turn: kalman.turn_transition)."""
+        a00, a01, a10, a11 = f[0, 2], f[0, 3], f[1, 2], f[1, 3]
+        c00, c01, c10, c11 = f[2, 2], f[2, 3], f[3, 2], f[3, 3]
+        vx = x0[2]
+        vy = x0[3]
+        xo[0] = x0[0] + a00 * vx + a01 * vy
+        xo[1] = x0[1] + a10 * vx + a11 * vy
+        xo[2] = c00 * vx + c01 * vy
+        xo[3] = c10 * vx + c11 * vy
+        for c_ in range(4):  # t = F P
+            p2 = p0[2, c_]
+            p3 = p0[3, c_]
+            t[0, c_] = p0[0, c_] + a00 * p2 + a01 * p3
+            t[1, c_] = p0[1, c_] + a10 * p2 + a11 * p3
+            t[2, c_] = c00 * p2 + c01 * p3
+            t[3, c_] = c10 * p2 + c11 * p3
+        for r_ in range(4):  # P' = t F^T + Q, upper triangle
+            t2 = t[r_, 2]
+            t3 = t[r_, 3]
+            f0 = t[r_, 0] + t2 * a00 + t3 * a01
+            f1 = t[r_, 1] + t2 * a10 + t3 * a11
+            f2 = t2 * c00 + t3 * c01
+            f3 = t2 * c10 + t3 * c11
+            if r_ == 0:
+                po[0, 0] = f0 + q[0, 0]
+            if r_ <= 1:
+                po[r_, 1] = f1 + q[r_, 1]
+            if r_ <= 2:
+                po[r_, 2] = f2 + q[r_, 2]
+            po[r_, 3] = f3 + q[r_, 3]
+        for r_ in range(4):
+            for c_ in range(r_ + 1, 4):
+                po[c_, r_] = po[r_, c_]
+
+    @njit(cache=True, inline="always")
+    def _imm_predict(xi, pi, xmi, pmi, mui, fmat, qmat, chain, xs, ps, cv, wv, t):  # pragma: no cover
+        """kalman.imm_predict of one track: the model predictions into ``xmi`` [K, 4], ``pmi`` [K, 4, 4], the
+        predicted model probabilities into ``mui`` [K], the combined prediction into ``xi``, ``pi``
+        (``chain[:K]``: the transition matrix; ``xs``, ``ps``, ``cv``, ``wv``, ``t``: scratch). Mixing skips
+        the pairs the chain does not connect (their weight is exactly 0)."""
+        nmod = xmi.shape[0]
+        for j in range(nmod):
+            acc = 0.0
+            for i_ in range(nmod):
+                acc += chain[i_, j] * mui[i_]
+            cv[j] = acc
+        for j in range(nmod):
+            cj = cv[j]
+            x0 = xs[j]
+            p0 = ps[j]
+            if not cj > 0.0:  # underflowed: the model keeps its own estimate (kalman.mix)
+                for r_ in range(4):
+                    x0[r_] = xmi[j, r_]
+                    for c_ in range(4):
+                        p0[r_, c_] = pmi[j, r_, c_]
+                continue
+            for r_ in range(4):
+                x0[r_] = 0.0
+            for i_ in range(nmod):
+                w = chain[i_, j] * mui[i_] / cj
+                wv[i_] = w
+                if w != 0.0:
+                    for r_ in range(4):
+                        x0[r_] += w * xmi[i_, r_]
+            for r_ in range(4):
+                for c_ in range(r_, 4):
+                    p0[r_, c_] = 0.0
+            for i_ in range(nmod):
+                w = wv[i_]
+                if w != 0.0:
+                    for r_ in range(4):
+                        t[0, r_] = xmi[i_, r_] - x0[r_]
+                    for r_ in range(4):
+                        dr = t[0, r_]
+                        for c_ in range(r_, 4):
+                            p0[r_, c_] += w * (pmi[i_, r_, c_] + dr * t[0, c_])
+            for r_ in range(4):
+                for c_ in range(r_ + 1, 4):
+                    p0[c_, r_] = p0[r_, c_]
+        for j in range(nmod):
+            _predict(xs[j], ps[j], fmat[j], qmat[j], xmi[j], pmi[j], t)
+        _merge(xmi, pmi, cv, xi, pi, xs)
+        for j in range(nmod):
+            mui[j] = cv[j]
 
     @njit(cache=True, inline="always")
     def _kf_update(xj, pj, zx, zy, rv, kg, tmp):  # pragma: no cover
@@ -543,22 +587,29 @@ if AVAILABLE:
         return -0.5 * (d2 + math.log(det))
 
     @njit(cache=True, inline="always")
-    def _imm_update(xi, pi, xmi, pmi, mu, b, i, zx, zy, rv, kg, tmp):  # pragma: no cover
-        """kalman.imm_update of one track in place (``mu[b, i]`` holds the predicted manoeuvre probability
-        and receives the posterior one)."""
-        la = _kf_update(xmi[0], pmi[0], zx, zy, rv, kg, tmp)
-        lb = _kf_update(xmi[1], pmi[1], zx, zy, rv, kg, tmp)
-        top = max(la, lb)
-        a0 = (1.0 - mu[b, i]) * math.exp(la - top)
-        a1 = mu[b, i] * math.exp(lb - top)
-        w = a1 / (a0 + a1)
-        _merge(xmi[0], pmi[0], xmi[1], pmi[1], w, xi, pi, tmp[0])
-        mu[b, i] = w
+    def _imm_update(xi, pi, xmi, pmi, mui, zx, zy, rv, kg, tmp, lv, d):  # pragma: no cover
+        """kalman.imm_update of one track in place (``mui`` [K] holds the predicted model probabilities and
+        receives the posterior ones; ``lv``, ``d``: scratch)."""
+        nmod = xmi.shape[0]
+        top = -math.inf
+        for j in range(nmod):
+            lv[j] = _kf_update(xmi[j], pmi[j], zx, zy, rv, kg, tmp)
+            top = max(top, lv[j])
+        tot = 0.0
+        for j in range(nmod):
+            lv[j] = mui[j] * math.exp(lv[j] - top)
+            tot += lv[j]
+        for j in range(nmod):
+            mui[j] = lv[j] / tot
+        _merge(xmi, pmi, mui, xi, pi, d)
 
     @njit(cache=True, inline="always")
-    def _set_models(xi, pi, xmi, pmi):  # pragma: no cover
-        """Both model estimates := the track's (a newborn or restarted track)."""
-        for j in range(2):
+    def _set_models(xi, pi, xmi, pmi, mui, chain):  # pragma: no cover
+        """Every model estimate := the track's, the model probabilities := the chain's stationary ones (its
+        last row; a newborn or restarted track)."""
+        nmod = xmi.shape[0]
+        for j in range(nmod):
+            mui[j] = chain[nmod, j]
             for r_ in range(4):
                 xmi[j, r_] = xi[r_]
                 for c_ in range(4):
@@ -572,17 +623,19 @@ if AVAILABLE:
             np.empty(kmax, dtype=np.bool_), np.empty(m, dtype=np.int64), np.empty((8, nr)),
             np.empty((2, nr), dtype=np.bool_), np.empty(kmax, dtype=np.bool_), np.empty((5, nr + 1), dtype=np.int64),
             np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(m, dtype=np.bool_), np.empty((4, 2)),
-            np.empty((4, 4)), np.empty(m * kmax, dtype=np.int64), np.empty(m, dtype=np.bool_), np.empty((2, 4)),
-            np.empty((2, 4, 4)), np.empty(m, dtype=np.bool_),
+            np.empty((4, 4)), np.empty(m * kmax, dtype=np.int64), np.empty(m, dtype=np.bool_),
+            np.empty((_MAX_MODELS, 4)), np.empty((_MAX_MODELS, 4, 4)), np.empty(m, dtype=np.bool_),
             # stitching: the newly confirmed and the hidden tracks, the stitch of each hidden one, columns taken
             np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64), np.empty(m, dtype=np.int64),
             np.empty(m, dtype=np.bool_),
+            # the IMM's predicted probabilities and likelihoods
+            np.empty(_MAX_MODELS), np.empty(_MAX_MODELS),
         )
 
     @njit(cache=True)
     def _step_env(  # pragma: no cover
         b, sc,
-        scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        scan, cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
         x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu, next_id, tick,
         smap, c_x, c_y, c_rng, c_frac, c_valid,
         o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
@@ -602,9 +655,8 @@ if AVAILABLE:
         bias_var = fp[_BIAS_VAR]
         st_grow, st_max, st_dv = fp[_STITCH_GROWTH], fp[_STITCH_MAX_DIST], fp[_STITCH_MAX_DV]
         reacq_d, reacq_v, hidden_d = fp[_REACQUIRE_DIST], ip[_REACQUIRE_KEEP_VEL], fp[_HIDDEN_GATE_DIST]
-        q_quiet, q_man, p_enter, p_leave, mu0 = fp[_Q_QUIET], fp[_Q_MAN], fp[_P_ENTER], fp[_P_LEAVE], fp[_MU0]
         tmp, pc, assign, used, cand, live, wf, wb, cst, wi, zx, zy, rv, keep, kg, a, pk, rowu, xs, ps, newb = sc[:21]
-        nl, hl, sa, colu = sc[21:]
+        nl, hl, sa, colu, cv, lv = sc[21:]
         if not active[b]:
             for k in range(kmax):
                 c_valid[b, k] = False
@@ -640,7 +692,7 @@ if AVAILABLE:
                 na += 1
                 age[b, i] += 1
                 _imm_predict(
-                    x[b, i], p[b, i], xm[b, i], pm[b, i], mu, b, i, dt, q_quiet, q_man, p_enter, p_leave, qmat, xs, ps
+                    x[b, i], p[b, i], xm[b, i], pm[b, i], mu[b, i], fmat, qmat, chain, xs, ps, cv, lv, tmp
                 )
             # Gate (live tracks x kept clusters; the kept clusters fill the first nk slots): the gated pairs,
             # listed in (slot, cluster) order.
@@ -717,11 +769,12 @@ if AVAILABLE:
                     p[b, i, 1, 1] = var0
                     p[b, i, 2, 2] = init_vel * init_vel
                     p[b, i, 3, 3] = init_vel * init_vel
-                    mu[b, i] = mu0
-                    _set_models(x[b, i], p[b, i], xm[b, i], pm[b, i])
+                    _set_models(x[b, i], p[b, i], xm[b, i], pm[b, i], mu[b, i], chain)
                 elif matched:
                     used[k] = True
-                    _imm_update(x[b, i], p[b, i], xm[b, i], pm[b, i], mu, b, i, zx[k], zy[k], rv[k], kg, tmp)
+                    _imm_update(
+                        x[b, i], p[b, i], xm[b, i], pm[b, i], mu[b, i], zx[k], zy[k], rv[k], kg, tmp, lv, xs
+                    )
                 was_alive = alive[b, i]
                 hits[b, i] += 1 if matched else 0
                 if matched:
@@ -859,8 +912,7 @@ if AVAILABLE:
                 birth[b, i, 0] = zx[k]
                 birth[b, i, 1] = zy[k]
                 static[b, i] = cst[k]
-                mu[b, i] = mu0
-                _set_models(x[b, i], p[b, i], xm[b, i], pm[b, i])
+                _set_models(x[b, i], p[b, i], xm[b, i], pm[b, i], mu[b, i], chain)
             # Clear deleted slots.
             for i in range(m):
                 if keep[i]:
@@ -931,7 +983,7 @@ if AVAILABLE:
     @njit(cache=True)
     def _step_kernel(  # pragma: no cover
         first, stride,
-        scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        scan, cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
         x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu, next_id, tick,
         smap, c_x, c_y, c_rng, c_frac, c_valid,
         o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
@@ -942,7 +994,7 @@ if AVAILABLE:
         for b in range(first, alive.shape[0], stride):
             _step_env(
                 b, sc,
-                scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                scan, cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
                 x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu,
                 next_id, tick,
                 smap, c_x, c_y, c_rng, c_frac, c_valid,
@@ -952,7 +1004,7 @@ if AVAILABLE:
     @njit(parallel=True, cache=True)
     def _step_parallel(  # pragma: no cover
         n_chunks,
-        scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        scan, cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
         x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu, next_id, tick,
         smap, c_x, c_y, c_rng, c_frac, c_valid,
         o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
@@ -962,7 +1014,7 @@ if AVAILABLE:
         for t in prange(n_chunks):
             _step_kernel(
                 t, n_chunks,
-                scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                scan, cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
                 x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu,
                 next_id, tick,
                 smap, c_x, c_y, c_rng, c_frac, c_valid,
@@ -995,9 +1047,9 @@ if AVAILABLE:
 
 def reset(arrays: tuple[np.ndarray, ...], mask: torch.Tensor | None) -> None:
     """Reset the environments where ``mask`` [B] is True (all when None) through the state views."""
-    b = arrays[5].shape[0]
+    b = arrays[6].shape[0]
     m = np.ones(b, dtype=np.bool_) if mask is None else mask.detach().reshape(-1).to(torch.bool).numpy()
-    _reset_kernel(m, *arrays[5:])
+    _reset_kernel(m, *arrays[6:])
 
 
 def _np(t: torch.Tensor) -> np.ndarray:
@@ -1019,7 +1071,7 @@ def views(state: TrackState, model: Model) -> tuple[np.ndarray, ...]:
     Build once per state object and reuse (the state is updated in place, so the views stay valid): making
     them costs more than the kernel at small batch sizes.
     """
-    consts = (_np(model.cos), _np(model.sin), _np(model.factors), _np(model.f), _np(model.q))
+    consts = (_np(model.cos), _np(model.sin), _np(model.factors), _np(model.f), _np(model.q), _np(model.chain))
     return consts + tuple(_np(getattr(state, k)) for k in _STATE_ORDER)
 
 
@@ -1053,12 +1105,12 @@ def step(
     scan_np = _input(scan)
     pose = _input(odom)
     act = _ONES(b) if active is None else active.detach().contiguous().numpy()
-    cos, sin, factors, fmat, qmat = arrays[:5]
+    cos, sin, factors, fmat, qmat, chain = arrays[:6]
     c_xyr = np.empty((4, b, kmax))
     c_valid = np.empty((b, kmax), dtype=np.bool_)
     out = output_views(*output_blocks(b, m), b, m)
     args = (
-        scan_np, cos, sin, factors, pose, act, fmat, qmat, fp, ip, *arrays[5:],
+        scan_np, cos, sin, factors, pose, act, fmat, qmat, chain, fp, ip, *arrays[6:],
         c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid, *out.values(),
     )
     run_chunked(_step_kernel, _step_parallel, b, *args)

@@ -6,8 +6,9 @@ outputs are transformed into the current robot frame (:func:`robot_frame_outputs
 
   1. cluster the scan (:func:`dugmr.perception.clustering.cluster_scan`) and move the cluster centres to the
      odometry frame with the scan's pose;
-  2. predict every live track by ``dt`` with the two-model IMM (:func:`dugmr.perception.kalman.imm_predict`:
-     a quiet and a manoeuvre constant-velocity model); a track with no cluster this step keeps only the
+  2. predict every live track by ``dt`` with the IMM (:func:`dugmr.perception.kalman.imm_predict`: a quiet
+     and a manoeuvre constant-velocity model, and optionally two coordinated-turn models of the fixed rates
+     +-``turn_rate``; :func:`model_set`); a track with no cluster this step keeps only the
      prediction, so its covariance grows while it is occluded;
   3. gate: squared Mahalanobis distance ``y^T S^-1 y <= gate_chi2`` (the combined prediction) and
      ``|y| <= gate_max_dist`` (``hidden_gate_max_dist`` for a track coasting beyond ``report_max_misses``);
@@ -27,6 +28,7 @@ The state (:class:`TrackState`) is B x M slots, float64 for the filter.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import torch
@@ -52,11 +54,11 @@ class TrackState:
     tid: torch.Tensor  # [B, M] int64, id, unique within an episode of one environment
     birth: torch.Tensor  # [B, M, 2] float64, position of the birth cluster
     static: torch.Tensor  # [B, M] bool, the last cluster assigned was static-looking (StaticMapConfig)
-    # The IMM's model-conditioned estimates (quiet, manoeuvre; dugmr.perception.kalman) and the probability of
-    # the manoeuvre model. Empty slots: means 0, covariances I, mu 0.
-    xm: torch.Tensor  # [B, M, 2, 4] float64
-    pm: torch.Tensor  # [B, M, 2, 4, 4] float64
-    mu: torch.Tensor  # [B, M] float64
+    # The IMM's K model-conditioned estimates (model_set: quiet, manoeuvre, turn +, turn -; dugmr.perception.
+    # kalman) and the model probabilities. Empty slots: means 0, covariances I, mu 0.
+    xm: torch.Tensor  # [B, M, K, 4] float64
+    pm: torch.Tensor  # [B, M, K, 4, 4] float64
+    mu: torch.Tensor  # [B, M, K] float64
     next_id: torch.Tensor  # [B] int64
     tick: torch.Tensor  # [B] int64, scans processed in this episode (the static map's clock)
     # Static map [B, G*G + 1, 3] int32, per cell the ticks of (the first return of its current run, its last
@@ -65,10 +67,13 @@ class TrackState:
     smap: torch.Tensor
 
     @classmethod
-    def empty(cls, batch: int, slots: int, map_cells: int, device: torch.device | str = "cpu") -> TrackState:
-        """A state with no tracks and an empty static map of ``map_cells`` cells."""
+    def empty(
+        cls, batch: int, slots: int, map_cells: int, device: torch.device | str = "cpu", models: int = 2
+    ) -> TrackState:
+        """A state with no tracks and an empty static map of ``map_cells`` cells, for an IMM of ``models``
+        models."""
         st = cls(**{f.name: torch.empty(0) for f in fields(cls)})
-        for name, (shape, dtype, _) in _layout(batch, slots, map_cells).items():
+        for name, (shape, dtype, _) in _layout(batch, slots, map_cells, models).items():
             setattr(st, name, torch.empty(shape, dtype=dtype, device=device))
         st.reset_()
         return st
@@ -100,7 +105,7 @@ class TrackState:
 
         In place and only on the masked rows: a partial reset costs nothing for the other environments.
         """
-        layout = _layout(self.batch, self.slots, self.smap.shape[1])
+        layout = _layout(self.batch, self.slots, self.smap.shape[1], self.mu.shape[2])
         rows = slice(None) if mask is None else mask.reshape(-1).nonzero().flatten()
         if not isinstance(rows, slice) and rows.numel() == 0:
             return
@@ -120,7 +125,9 @@ _NEVER = -(2**30)
 CELL_OFFSET = float(2**20)
 
 
-def _layout(b: int, m: int, cells: int) -> dict[str, tuple[tuple[int, ...], torch.dtype, float | int | bool]]:
+def _layout(
+    b: int, m: int, cells: int, k: int = 2
+) -> dict[str, tuple[tuple[int, ...], torch.dtype, float | int | bool]]:
     """Shape, dtype and empty value of every state field."""
     f64, i64, i32, bl = torch.float64, torch.int64, torch.int32, torch.bool
     return {
@@ -136,9 +143,9 @@ def _layout(b: int, m: int, cells: int) -> dict[str, tuple[tuple[int, ...], torc
         "tid": ((b, m), i64, -1),
         "birth": ((b, m, 2), f64, 0.0),
         "static": ((b, m), bl, False),
-        "xm": ((b, m, 2, 4), f64, 0.0),
-        "pm": ((b, m, 2, 4, 4), f64, 0.0),  # identity, see reset_
-        "mu": ((b, m), f64, 0.0),
+        "xm": ((b, m, k, 4), f64, 0.0),
+        "pm": ((b, m, k, 4, 4), f64, 0.0),  # identity, see reset_
+        "mu": ((b, m, k), f64, 0.0),
         "next_id": ((b,), i64, 0),
         "tick": ((b,), i64, 0),
         "smap": ((b, cells, 3), i32, 0),  # (0, NEVER, NEVER), see reset_
@@ -156,8 +163,11 @@ def _layout(b: int, m: int, cells: int) -> dict[str, tuple[tuple[int, ...], torc
 class Model:
     """Constant tensors of one configuration (built once)."""
 
-    f: torch.Tensor  # [4, 4]
-    q: torch.Tensor  # [4, 4] unit-acceleration process noise (scaled per track by the mode mixture)
+    f: torch.Tensor  # [K, 4, 4] the IMM models' transitions (model_set)
+    q: torch.Tensor  # [K, 4, 4] their process noise
+    # [K + 1, K]: the Markov transition matrix (rows 0..K-1, T[i, j] = P(j next | i now)) and, as its last
+    # row, a newborn track's model probabilities (the chain's stationary distribution)
+    chain: torch.Tensor
     cos: torch.Tensor  # [R]
     sin: torch.Tensor  # [R]
     factors: torch.Tensor  # [max_gap_beams + 2] breakpoint factors
@@ -165,9 +175,12 @@ class Model:
     @classmethod
     def build(cls, cfg: TrackerConfig, device: torch.device | str = "cpu") -> Model:
         cos, sin = beam_tables(cfg.num_beams, device)
+        f, q, tpm = model_set(cfg)
+        chain = torch.cat([tpm, kalman.stationary(tpm)[None]])
         return cls(
-            f=kalman.transition(cfg.dt, device=device),
-            q=kalman.process_noise(cfg.dt, 1.0, device=device),
+            f=f.to(device),
+            q=q.to(device),
+            chain=chain.to(device),
             cos=cos,
             sin=sin,
             factors=break_factors(cfg.num_beams, cfg.clustering).to(device),
@@ -229,10 +242,8 @@ def step_torch(
 
     alive = state.alive
     # Every slot is predicted (empty ones too: cheaper than masking; they are cleared below) by the IMM.
-    q_quiet, q_man, p_enter, p_leave = mode_params(cfg)
-    xm, pm, mu, x, p = kalman.imm_predict(
-        state.xm, state.pm, state.mu, model.f, model.q, q_quiet, q_man, p_enter, p_leave
-    )
+    tpm, mu0 = model.chain[:-1], model.chain[-1]
+    xm, pm, mu, x, p = kalman.imm_predict(state.xm, state.pm, state.mu, model.f, model.q, tpm)
     age = state.age + alive.to(torch.int64)
 
     # Gate and assign.
@@ -288,7 +299,7 @@ def step_torch(
     p = torch.where(matched[..., None, None], p_u, p)
     xm = torch.where(matched[..., None, None], xm_u, xm)
     pm = torch.where(matched[..., None, None, None], pm_u, pm)
-    mu = torch.where(matched, mu_u, mu)
+    mu = torch.where(matched[..., None], mu_u, mu)
     v_r = v_pred if ac.reacquire_keep_velocity else torch.zeros_like(z_m)
     x_r = torch.cat([z_m, v_r], dim=-1)
     p_r = torch.zeros_like(p)
@@ -297,8 +308,7 @@ def step_torch(
     p_r[..., 2, 2] = p_r[..., 3, 3] = cfg.kalman.init_vel_std**2
     x = torch.where(restart[..., None], x_r, x)
     p = torch.where(restart[..., None, None], p_r, p)
-    mu0 = mode_prior(cfg)
-    mu = torch.where(restart, torch.full_like(mu, mu0), mu)
+    mu = torch.where(restart[..., None], mu0.expand_as(mu), mu)
     xm = torch.where(restart[..., None, None], x_r[..., None, :], xm)
     pm = torch.where(restart[..., None, None, None], p_r[..., None, :, :], pm)
 
@@ -398,7 +408,7 @@ def step_torch(
         static=torch.where(newborn, newborn_static, static & keep),
         xm=torch.where(alive_new[..., None, None], xm, torch.zeros_like(xm)),
         pm=torch.where(alive_new[..., None, None, None], pm, eye4.expand_as(pm)),
-        mu=torch.where(newborn, torch.full_like(mu, mu0), torch.where(keep, mu, torch.zeros_like(mu))),
+        mu=torch.where(newborn[..., None], mu0.expand_as(mu), torch.where(keep[..., None], mu, torch.zeros_like(mu))),
         next_id=next_id,
         tick=tick,
         smap=smap,
@@ -408,20 +418,40 @@ def step_torch(
     return new, clusters
 
 
-def mode_params(cfg: TrackerConfig) -> tuple[float, float, float, float]:
-    """``(q_quiet, q_man, p_enter, p_leave)`` of the IMM (:mod:`dugmr.perception.kalman`); with the manoeuvre
-    model off both models are the quiet one, and the IMM is one constant-velocity filter."""
+def model_set(cfg: TrackerConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The IMM's models (:mod:`dugmr.perception.kalman`) as ``(F [K, 4, 4], Q [K, 4, 4], T [K, K])``.
+
+    Models, in this order: the quiet constant-velocity model (``kalman.accel_std``); the manoeuvre one
+    (``manoeuvre_accel_std``, unless 0); with ``turn_rate`` > 0 the coordinated-turn models of the rates
+    +turn_rate and -turn_rate (``turn_accel_std``). The Markov chain ``T[i, j]`` = P(j next | i now): the
+    quiet model leaves for the manoeuvre model with ``manoeuvre_enter`` and for each turn model with
+    ``turn_enter``; the manoeuvre model returns to the quiet one with ``manoeuvre_leave``, each turn model
+    with ``turn_leave``; no other switches; the diagonal keeps the rest. One model only (both off) is a
+    plain constant-velocity filter.
+    """
     k = cfg.kalman
-    q_quiet = k.accel_std**2
-    q_man = q_quiet if k.manoeuvre_accel_std == 0.0 else k.manoeuvre_accel_std**2
-    return q_quiet, q_man, k.manoeuvre_enter, k.manoeuvre_leave
-
-
-def mode_prior(cfg: TrackerConfig) -> float:
-    """A newborn (or restarted) track's manoeuvre probability: the chain's stationary one,
-    ``p_enter / (p_enter + p_leave)``."""
-    _, _, p_enter, p_leave = mode_params(cfg)
-    return p_enter / (p_enter + p_leave)
+    f64 = torch.float64
+    cv = kalman.transition(cfg.dt)
+    fs, qs, enter, leave = [cv], [kalman.process_noise(cfg.dt, k.accel_std)], [0.0], [0.0]
+    if k.manoeuvre_accel_std != 0.0:
+        fs.append(cv)
+        qs.append(kalman.process_noise(cfg.dt, k.manoeuvre_accel_std))
+        enter.append(k.manoeuvre_enter)
+        leave.append(k.manoeuvre_leave)
+    if k.turn_rate > 0.0:
+        omega = math.radians(k.turn_rate)
+        for sign in (1.0, -1.0):
+            fs.append(kalman.turn_transition(cfg.dt, sign * omega))
+            qs.append(kalman.process_noise(cfg.dt, k.turn_accel_std))
+            enter.append(k.turn_enter)
+            leave.append(k.turn_leave)
+    n = len(fs)
+    tpm = torch.zeros(n, n, dtype=f64)
+    for j in range(1, n):
+        tpm[0, j] = enter[j]
+        tpm[j, 0] = leave[j]
+    tpm = tpm + torch.diag(1.0 - tpm.sum(dim=1))
+    return torch.stack(fs), torch.stack(qs), tpm
 
 
 def update_static_map(

@@ -103,7 +103,7 @@ class TrackerCore:
 
     def _empty(self, batch: int) -> TrackState:
         cells = self.cfg.static_map.size**2 + 1  # one spare cell takes the invalid returns (torch path)
-        return TrackState.empty(batch, self.cfg.max_tracks, cells, self.device)
+        return TrackState.empty(batch, self.cfg.max_tracks, cells, self.device, models=self.model.f.shape[0])
 
     def check_inputs(self, scan: torch.Tensor, odom: torch.Tensor) -> None:
         """Raise a ``ValueError`` naming the expected shape when ``scan`` [B, R] or ``odom`` [B, >=3] is wrong (a

@@ -111,11 +111,11 @@ class TrackerOverlap:
         core = self.core
         arrays, fp, ip = core.kernel_inputs()
         self._arrays = arrays
-        cos, sin, factors, fmat, qmat = arrays[:5]
+        cos, sin, factors, fmat, qmat, chain = arrays[:6]
         c_xyr, c_valid = self._clusters
         self._args = (
-            cos, sin, factors, self.pose, np.ones(self.batch, dtype=np.bool_), fmat, qmat,
-            fp, ip, *arrays[5:], c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid,
+            cos, sin, factors, self.pose, np.ones(self.batch, dtype=np.bool_), fmat, qmat, chain,
+            fp, ip, *arrays[6:], c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid,
         )
         self._scratch = kernels.scratch(core.cfg.max_tracks, core.cfg.max_clusters, self.num_beams)
         # A fresh control block per helper (a stopped one keeps its own, with _STOP set).

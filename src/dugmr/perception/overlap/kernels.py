@@ -45,7 +45,7 @@ if AVAILABLE:
     @njit(nogil=True, cache=CACHE)
     def _drain(  # pragma: no cover - compiled
         ctl, sc,
-        cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
         x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu, next_id, tick,
         smap, c_x, c_y, c_rng, c_frac, c_valid,
     ):
@@ -73,7 +73,7 @@ if AVAILABLE:
                 fa, ia, va = ctl[_FLOATS_AT], ctl[_INTS_AT], ctl[_BOOLS_AT]  # the blocks of output_blocks
                 _step_env(
                     b, sc,
-                    scan, cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                    scan, cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
                     x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu,
                     next_id, tick,
                     smap, c_x, c_y, c_rng, c_frac, c_valid,
@@ -92,7 +92,7 @@ if AVAILABLE:
     @njit(nogil=True, cache=CACHE)
     def _helper_loop(  # pragma: no cover - compiled
         ctl, addr,
-        cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+        cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
         x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu, next_id, tick,
         smap, c_x, c_y, c_rng, c_frac, c_valid,
     ):
@@ -133,7 +133,7 @@ if AVAILABLE:
             seen = atomic_load(ctl, _EPOCH)
             _drain(
                 ctl, sc,
-                cos, sin, factors, pose, active, fmat, qmat, fp, ip,
+                cos, sin, factors, pose, active, fmat, qmat, chain, fp, ip,
                 x, p, alive, confirmed, moving, hits, streak, misses, age, tid, birth, static, xm, pm, mu,
                 next_id, tick,
                 smap, c_x, c_y, c_rng, c_frac, c_valid,

@@ -87,7 +87,7 @@ def test_unknown_field_is_named():
         ({"clustering": {"min_points": 0}}, r"clustering\.min_points"),
         ({"association": {"method": "auction"}}, r"association\.method"),
         ({"clustering": {"lambda_deg": 0.5}}, r"clustering\.lambda_deg"),
-        ({"kalman": {"manoeuvre_accel_std": 0.1}}, r"kalman\.manoeuvre_accel_std.*\[0\.3, 100"),  # below the quiet
+        ({"kalman": {"manoeuvre_accel_std": 0.1}}, r"kalman\.manoeuvre_accel_std.*\[0\.15, 100"),  # below the quiet
         ({"kalman": {"manoeuvre_enter": 0.0}}, r"kalman\.manoeuvre_enter"),
         ({"kalman": {"manoeuvre_leave": 1.0}}, r"kalman\.manoeuvre_leave"),
         ({"kalman": {"turn_rate": -10.0}}, r"kalman\.turn_rate.*\[0(\.0)?, 720"),

@@ -212,6 +212,7 @@ def test_numba_kernel_equals_torch_reference(inputs, cfg):
         assert torch.equal(ca["valid"][rows], cb["valid"][rows])
         # centres (m, float64): assert_close's float64 default (rtol = atol = 1e-7), ~1e8 x a few ulps of 10 m
         torch.testing.assert_close(ca["centre"][rows], cb["centre"][rows])
+    assert fast._pool.reused > 0  # the outputs came from reused blocks too (written only where they change)
     assert cfg != FEW_SLOTS or evictions > 0, "the few-slot case must exercise evictions"
     assert cfg != STITCH or stitches > 0, "the stitch case must exercise stitching"
 
@@ -311,3 +312,30 @@ def test_a_copied_tracker_core_steps_its_own_state():
     for k in a:
         assert torch.equal(a[k], b[k]), k
     assert int(twin.state.tick[0]) == 2 and int(core.state.tick[0]) == 2  # each state advanced, once
+
+
+@pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
+def test_output_blocks_are_reused_only_once_released(inputs):
+    """kernels.OutputPool: a step never writes into outputs (or views of them) that the caller still holds, and
+    reuses a block once they are gone; a reused block gives the same outputs as a fresh one."""
+    core, fresh = TrackerCore({"backend": "numba"}), TrackerCore({"backend": "numba"})
+    fresh._pool = None  # every step into new blocks (kernels.output_blocks)
+    held, copies, ptrs = [], [], []
+    for t, (scan, odom) in enumerate(inputs[:30]):
+        out, ref = core.step(scan, odom), fresh.step(scan, odom)
+        for k in OUTPUT_KEYS:
+            assert torch.equal(out[k], ref[k]), (t, k)
+        if t < 10:  # held: never overwritten
+            held.append(out)
+            copies.append({k: v.clone() for k, v in out.items()})
+        elif t == 10:  # only a view of one output is held: its block stays out of use
+            view = out["cov"][:, :2]
+            view_copy, view_ptr = view.clone(), out["cov"].data_ptr()
+        else:
+            ptrs.append(out["mean"].data_ptr())
+        del out
+    for h, c in zip(held, copies, strict=True):
+        for k in OUTPUT_KEYS:
+            assert torch.equal(h[k], c[k]), k
+    assert torch.equal(view, view_copy) and view_ptr not in ptrs
+    assert core._pool.reused > 0 and len(set(ptrs)) < len(ptrs)  # released blocks were taken again

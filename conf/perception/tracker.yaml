@@ -36,13 +36,13 @@ clustering:
   split_part_width: 0.48
   split_round_ratio: 0.28
 kalman:
-  accel_std: 0.3
-  manoeuvre_accel_std: 2.5
-  manoeuvre_enter: 0.02
+  accel_std: 0.15
+  manoeuvre_accel_std: 2.0
+  manoeuvre_enter: 0.01
   manoeuvre_leave: 0.1
-  turn_rate: 0.0
-  turn_accel_std: 0.5
-  turn_enter: 0.01
+  turn_rate: 150.0
+  turn_accel_std: 1.0
+  turn_enter: 0.005
   turn_leave: 0.1
   meas_std: 0.015
   meas_std_per_m: 0.002

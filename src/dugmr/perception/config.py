@@ -115,7 +115,8 @@ class ClusterConfig:
 
 @dataclass
 class KalmanConfig:
-    """Two constant-velocity Kalman models on (x, y, vx, vy) in the odometry frame, switched as a Markov chain.
+    """The IMM's Kalman models on (x, y, vx, vy) in the odometry frame, switched as a Markov chain: two
+    constant-velocity models and two coordinated-turn models (:func:`dugmr.perception.tracking.model_set`).
 
     Process noise is discrete white acceleration (Bar-Shalom, Li and Kirubarajan 2001, sec. 6.3.3):
     ``Q = accel_std^2 G G^T`` per axis with ``G = [dt^2 / 2, dt]``, the same form as the acceleration prior
@@ -137,9 +138,14 @@ class KalmanConfig:
     # level of 0.2 scored the same on the scripted scenes but raised the procedural worlds' position NEES to
     # 3.4 (0.3: 3.1; floor 4); a higher manoeuvre level (3.0) was noisier in the crowd; enter / leave
     # 0.05 / 0.2 kept straight walkers in the manoeuvre model too often (crowd velocity RMSE 0.135).
-    accel_std: float = 0.3  # m/s^2, the quiet model
-    manoeuvre_accel_std: float = 2.5  # m/s^2, the manoeuvre model; 0: off
-    manoeuvre_enter: float = 0.02  # per scan, quiet -> manoeuvre
+    # With the turn models (issue 22's fourth pass, docs/tracking.md): quiet 0.15, manoeuvre 2.0, enter 0.01;
+    # the turns take the manoeuvre model's part in the turns, so it can be entered less and be quieter.
+    # Velocity NEES in the consistent band [1.48, 2.59] on 5 of the 10 scene and condition rows (2 with
+    # 0.3 / 2.5 / 0.02 and no turn models), turns above 90 deg/s 7.7 -> 7.2, velocity RMSE 0.114 -> 0.108;
+    # the straight walkers stay under-confident (walk 0.25) and the cut groups' position NEES rises 3.7 -> 4.0.
+    accel_std: float = 0.15  # m/s^2, the quiet model
+    manoeuvre_accel_std: float = 2.0  # m/s^2, the manoeuvre model; 0: off
+    manoeuvre_enter: float = 0.01  # per scan, quiet -> manoeuvre
     manoeuvre_leave: float = 0.1  # per scan, manoeuvre -> quiet
     # Coordinated-turn models (Bar-Shalom, Li and Kirubarajan 2001, sec. 11.7; Li and Jilkov 2003): two more
     # models of the fixed turn rates +turn_rate and -turn_rate, linear in (x, y, vx, vy) for a fixed rate, so
@@ -148,9 +154,9 @@ class KalmanConfig:
     # stops (docs/tracking.md, "Fourth pass"). A track leaves the quiet model for each turn model with
     # probability turn_enter per scan and returns with turn_leave; the manoeuvre and the turn models do not
     # switch into each other directly. 0: off (the two constant-velocity models alone).
-    turn_rate: float = 0.0  # deg/s
-    turn_accel_std: float = 0.5  # m/s^2, white-acceleration process noise of the turn models
-    turn_enter: float = 0.01  # per scan, quiet -> each turn model
+    turn_rate: float = 150.0  # deg/s
+    turn_accel_std: float = 1.0  # m/s^2, white-acceleration process noise of the turn models
+    turn_enter: float = 0.005  # per scan, quiet -> each turn model
     turn_leave: float = 0.1  # per scan, turn model -> quiet
     # The white part of the centre error is 0.004-0.015 m (scripted scenes; see centre_bias_std for the
     # rest). 0.02 + 0.003 / m described all of the error as white: the filter then smoothed what does not

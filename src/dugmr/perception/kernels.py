@@ -20,6 +20,7 @@ its kernels live in that subpackage, cached with this file among their dependenc
 from __future__ import annotations
 
 import math
+import sys
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -640,8 +641,10 @@ if AVAILABLE:
         smap, c_x, c_y, c_rng, c_frac, c_valid,
         o_mean, o_cov, o_valid, o_id, o_age, o_hits, o_conf, o_odom,
     ):
-        """One tracking step of environment ``b`` (``sc``: :func:`scratch`); every output row of ``b`` is
-        written, so the output arrays need no zeroing."""
+        """One tracking step of environment ``b`` (``sc``: :func:`scratch`). The output arrays must hold a
+        complete output already (:func:`output_blocks`: the empty one, or an earlier step's): a slot that was
+        not valid there and is not valid now keeps its values (the empty slot's), every other slot of row
+        ``b`` is written."""
         m = alive.shape[1]
         kmax = c_valid.shape[1]
         meas_std, meas_pm = fp[_MEAS_STD], fp[_MEAS_STD_PER_M]
@@ -932,9 +935,12 @@ if AVAILABLE:
                 alive[b, i] and confirmed[b, i] and misses[b, i] <= report_miss
                 and (moving[b, i] or req_motion == 0 or young)
             )
+            was = o_valid[b, i]  # the block's content before this step (output_blocks: a complete output)
             o_valid[b, i] = ok
             o_conf[b, i] = alive[b, i] and confirmed[b, i]
             if not ok:  # mean 0, covariance I, id -1 (the reference's empty slot)
+                if not was:  # already the empty slot's values: nothing to write
+                    continue
                 for r_ in range(4):
                     o_mean[b, i, r_] = 0.0
                     o_odom[b, i, r_] = 0.0
@@ -1083,6 +1089,7 @@ def step(
     fp: np.ndarray,
     ip: np.ndarray,
     active: torch.Tensor | None = None,
+    pool: OutputPool | None = None,
 ) -> tuple[dict[str, torch.Tensor], tuple[np.ndarray, np.ndarray]]:
     """Advance ``state`` (a :class:`~dugmr.perception.tracking.TrackState`) in place by one scan.
 
@@ -1094,6 +1101,7 @@ def step(
         fp: float parameters (``params``).
         ip: int parameters.
         active: [B] bool, environments to step (all when None).
+        pool: where the output blocks come from (fresh ones when None).
 
     Returns:
         The robot-frame outputs (``Tracker`` key schema) and the kept clusters (robot frame, raw arrays:
@@ -1108,7 +1116,7 @@ def step(
     cos, sin, factors, fmat, qmat, chain = arrays[:6]
     c_xyr = np.empty((4, b, kmax))
     c_valid = np.empty((b, kmax), dtype=np.bool_)
-    out = output_views(*output_blocks(b, m), b, m)
+    out = output_views(*(output_blocks(b, m) if pool is None else pool.acquire(b, m)), b, m)
     args = (
         scan_np, cos, sin, factors, pose, act, fmat, qmat, chain, fp, ip, *arrays[6:],
         c_xyr[0], c_xyr[1], c_xyr[2], c_xyr[3], c_valid, *out.values(),
@@ -1118,11 +1126,54 @@ def step(
 
 
 def output_blocks(b: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fresh, uninitialised float32, int64 and bool blocks for the outputs of ``b`` x ``m`` slots (the kernel
-    writes every element; one allocation per dtype is cheaper than eight at small batch sizes)."""
-    n = b * m
-    return (np.empty(n * _F_SLOT, dtype=np.float32), np.empty(n * 2, dtype=np.int64),
-            np.empty(n * 2, dtype=np.bool_))
+    """Fresh float32, int64 and bool blocks for the outputs of ``b`` x ``m`` slots, holding the empty output
+    (every slot invalid: mean 0, covariance I, id -1, age 0, hits 0; copied from a template made once per
+    shape), as the kernel expects them (:func:`_step_env`). One allocation per dtype is cheaper than eight
+    at small batch sizes."""
+    key = (b, m)
+    if key not in _TEMPLATES:
+        n = b * m
+        f, i, v = np.zeros(n * _F_SLOT, dtype=np.float32), np.empty(n * 2, dtype=np.int64), np.zeros(n * 2, np.bool_)
+        out = output_views(f, i, v, b, m)
+        out["cov"][:] = np.eye(4, dtype=np.float32)
+        out["id"][:] = -1
+        out["hits"][:] = 0
+        _TEMPLATES[key] = (f, i, v)
+    return tuple(t.copy() for t in _TEMPLATES[key])  # type: ignore[return-value]
+
+
+_TEMPLATES: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+class OutputPool:
+    """Output blocks (:func:`output_blocks`) reused across steps once nothing refers to them any more.
+
+    The kernel writes a slot of a reused block only where the slot is valid now or was valid in the block's
+    last output (:func:`_step_env`); the rest already holds the empty slot's values, so a step writes the
+    few tracks instead of all B x M slots. A block is reused only when no array, view or tensor made from it
+    is alive: every numpy view holds a reference to its block, and the tensors ``torch.from_numpy`` made
+    from those views hold the views (CPython's reference counts are exact). While the caller keeps earlier
+    outputs (a rollout that stacks them at the end, a replay buffer holding them), fresh blocks are taken,
+    as before; at most ``size`` blocks are kept.
+    """
+
+    def __init__(self, size: int = 4):
+        self.size = size
+        self.blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.reused = 0  # steps that got a reused block (tests, diagnostics)
+
+    def acquire(self, b: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A block for ``b`` x ``m`` slots holding a complete output that nothing else refers to."""
+        for blk in self.blocks:
+            # Referred to by the pool's tuple, this loop's variable and getrefcount's argument only.
+            if blk[0].shape[0] == b * m * _F_SLOT and all(sys.getrefcount(a) <= 3 for a in blk):
+                self.reused += 1
+                return blk
+        blk = output_blocks(b, m)
+        if len(self.blocks) >= self.size:
+            self.blocks.pop(0)
+        self.blocks.append(blk)
+        return blk
 
 
 def output_views(f: np.ndarray, i: np.ndarray, v: np.ndarray, b: int, m: int) -> dict[str, np.ndarray]:

@@ -45,6 +45,7 @@ class TrackerCore:
         self._state: TrackState | None = None
         self._arrays: tuple | None = None  # numpy views of the state for the numba kernel
         self._raw_clusters: Any = None
+        self._pool = kernels.OutputPool()  # output blocks reused once the caller has let go of them
         backend = self.cfg.backend
         if backend == "numba" and not kernels.AVAILABLE:
             raise RuntimeError("tracker backend 'numba' requested but numba is not installed")
@@ -62,7 +63,7 @@ class TrackerCore:
     def __getstate__(self) -> dict[str, Any]:
         # The numpy views must alias this object's own state tensors: a copy (deepcopy, pickling) rebuilds
         # them from its copied state on its first step, instead of writing into arrays no tensor sees.
-        return {**self.__dict__, "_arrays": None}
+        return {**self.__dict__, "_arrays": None, "_pool": kernels.OutputPool()}
 
     def get_state(self) -> dict[str, Any]:
         """A copy of the tracks and the last scan's clusters (checkpointing; :meth:`set_state` restores)."""
@@ -153,7 +154,9 @@ class TrackerCore:
         if self.use_numba:
             if self._arrays is None:
                 self._arrays = kernels.views(self.state, self.model)
-            out, self._raw_clusters = kernels.step(self.state, scan, odom, self._arrays, self._fp, self._ip, active)
+            out, self._raw_clusters = kernels.step(
+                self.state, scan, odom, self._arrays, self._fp, self._ip, active, self._pool
+            )
         else:
             self.state, clusters = step_torch(self.state, scan, odom, self.cfg, self.model, active)
             self._raw_clusters = {

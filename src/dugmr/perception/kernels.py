@@ -527,10 +527,11 @@ if AVAILABLE:
                     for c_ in range(4):
                         p0[r_, c_] = pmi[j, r_, c_]
                 continue
+            inv = 1.0 / cj
             for r_ in range(4):
                 x0[r_] = 0.0
             for i_ in range(nmod):
-                w = chain[i_, j] * mui[i_] / cj
+                w = chain[i_, j] * mui[i_] * inv
                 wv[i_] = w
                 if w != 0.0:
                     for r_ in range(4):
@@ -558,20 +559,21 @@ if AVAILABLE:
 
     @njit(cache=True, inline="always")
     def _kf_update(xj, pj, zx, zy, rv, kg, tmp):  # pragma: no cover
-        """kalman.update of one model in place (the symmetrised standard form); returns the log-likelihood of
-        the measurement up to -ln(2 pi)."""
+        """kalman.update of one model in place (the symmetrised standard form); returns the innovation's
+        squared Mahalanobis distance and the determinant of its covariance (the likelihood's two parts)."""
         s00 = pj[0, 0] + rv
         s01 = pj[0, 1]
         s10 = pj[1, 0]
         s11 = pj[1, 1] + rv
         det = s00 * s11 - s01 * s10
+        inv = 1.0 / det
         y0 = zx - xj[0]
         y1 = zy - xj[1]
-        d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) / det
-        i00 = s11 / det
-        i01 = -s01 / det
-        i10 = -s10 / det
-        i11 = s00 / det
+        d2 = (s11 * y0 * y0 - (s01 + s10) * y0 * y1 + s00 * y1 * y1) * inv
+        i00 = s11 * inv
+        i01 = -s01 * inv
+        i10 = -s10 * inv
+        i11 = s00 * inv
         for r_ in range(4):
             kg[r_, 0] = pj[r_, 0] * i00 + pj[r_, 1] * i10
             kg[r_, 1] = pj[r_, 0] * i01 + pj[r_, 1] * i11
@@ -585,20 +587,24 @@ if AVAILABLE:
                 val = pj[r_, c_] - 0.5 * (tmp[r_, c_] + tmp[c_, r_])
                 pj[r_, c_] = val
                 pj[c_, r_] = val
-        return -0.5 * (d2 + math.log(det))
+        return d2, det
 
     @njit(cache=True, inline="always")
     def _imm_update(xi, pi, xmi, pmi, mui, zx, zy, rv, kg, tmp, lv, d):  # pragma: no cover
         """kalman.imm_update of one track in place (``mui`` [K] holds the predicted model probabilities and
         receives the posterior ones; ``lv``, ``d``: scratch)."""
         nmod = xmi.shape[0]
-        top = -math.inf
+        low = math.inf
         for j in range(nmod):
-            lv[j] = _kf_update(xmi[j], pmi[j], zx, zy, rv, kg, tmp)
-            top = max(top, lv[j])
+            d2, det = _kf_update(xmi[j], pmi[j], zx, zy, rv, kg, tmp)
+            lv[j] = d2
+            d[j, 0] = det
+            low = min(low, d2)
+        # mu_j N(y_j; 0, S_j) = mu_j exp(-d2_j / 2) / (2 pi sqrt(det S_j)), scaled by exp(min d2 / 2): one exp
+        # and one sqrt per model (kalman.imm_update takes the same ratio through logarithms).
         tot = 0.0
         for j in range(nmod):
-            lv[j] = mui[j] * math.exp(lv[j] - top)
+            lv[j] = mui[j] * math.exp(-0.5 * (lv[j] - low)) / math.sqrt(d[j, 0])
             tot += lv[j]
         for j in range(nmod):
             mui[j] = lv[j] / tot

@@ -144,7 +144,7 @@ def test_reset_kernel_equals_track_state_reset(mask):
     ref, got = _scrambled_state(5, 4, 10, seed=3), _scrambled_state(5, 4, 10, seed=3)
     before = ref.clone()
     ref.reset_(m)
-    perception_kernels.reset((None,) * 5 + tuple(t.numpy() for t in (getattr(got, k) for k in _STATE_ORDER)), m)
+    perception_kernels.reset((None,) * 6 + tuple(t.numpy() for t in (getattr(got, k) for k in _STATE_ORDER)), m)
     empty = TrackState.empty(5, 4, 10)
     rows = torch.ones(5, dtype=torch.bool) if m is None else m
     for k, v in got.tensors().items():
@@ -158,10 +158,15 @@ def test_reset_kernel_equals_track_state_reset(mask):
 FEW_SLOTS = {"max_tracks": 6, "association": {"report_max_misses": 2}}
 # A wide stitching reach, so that newly confirmed tracks take hidden tracks' ids (the test asserts some do).
 STITCH = {"association": {"report_max_misses": 2, "stitch_growth": 3.0, "stitch_max_dist": 3.0, "stitch_max_dv": 3.0}}
+# The IMM with the two coordinated-turn models (four models per track), and with the turns but no manoeuvre model.
+TURNS = {"kalman": {"turn_rate": 90.0, "turn_enter": 0.02, "turn_leave": 0.1}}
+TURNS_ONLY = {"kalman": {"turn_rate": 120.0, "manoeuvre_accel_std": 0.0}}
 
 
 @pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
-@pytest.mark.parametrize("cfg", [{}, FEW_SLOTS, STITCH], ids=["default", "few_slots", "stitch"])
+@pytest.mark.parametrize(
+    "cfg", [{}, FEW_SLOTS, STITCH, TURNS, TURNS_ONLY], ids=["default", "few_slots", "stitch", "turns", "turns_only"]
+)
 def test_numba_kernel_equals_torch_reference(inputs, cfg):
     fast, ref = TrackerCore({**cfg, "backend": "numba"}), TrackerCore({**cfg, "backend": "torch"})
     moved = TrackerCore({**cfg, "backend": "torch"})  # the reference on perturbed inputs (the exactness precondition)
@@ -207,6 +212,7 @@ def test_numba_kernel_equals_torch_reference(inputs, cfg):
         assert torch.equal(ca["valid"][rows], cb["valid"][rows])
         # centres (m, float64): assert_close's float64 default (rtol = atol = 1e-7), ~1e8 x a few ulps of 10 m
         torch.testing.assert_close(ca["centre"][rows], cb["centre"][rows])
+    assert fast._pool.reused > 0  # the outputs came from reused blocks too (written only where they change)
     assert cfg != FEW_SLOTS or evictions > 0, "the few-slot case must exercise evictions"
     assert cfg != STITCH or stitches > 0, "the stitch case must exercise stitching"
 
@@ -306,3 +312,30 @@ def test_a_copied_tracker_core_steps_its_own_state():
     for k in a:
         assert torch.equal(a[k], b[k]), k
     assert int(twin.state.tick[0]) == 2 and int(core.state.tick[0]) == 2  # each state advanced, once
+
+
+@pytest.mark.skipif(not perception_kernels.AVAILABLE, reason="numba not installed")
+def test_output_blocks_are_reused_only_once_released(inputs):
+    """kernels.OutputPool: a step never writes into outputs (or views of them) that the caller still holds, and
+    reuses a block once they are gone; a reused block gives the same outputs as a fresh one."""
+    core, fresh = TrackerCore({"backend": "numba"}), TrackerCore({"backend": "numba"})
+    fresh._pool = None  # every step into new blocks (kernels.output_blocks)
+    held, copies, ptrs = [], [], []
+    for t, (scan, odom) in enumerate(inputs[:30]):
+        out, ref = core.step(scan, odom), fresh.step(scan, odom)
+        for k in OUTPUT_KEYS:
+            assert torch.equal(out[k], ref[k]), (t, k)
+        if t < 10:  # held: never overwritten
+            held.append(out)
+            copies.append({k: v.clone() for k, v in out.items()})
+        elif t == 10:  # only a view of one output is held: its block stays out of use
+            view = out["cov"][:, :2]
+            view_copy, view_ptr = view.clone(), out["cov"].data_ptr()
+        else:
+            ptrs.append(out["mean"].data_ptr())
+        del out
+    for h, c in zip(held, copies, strict=True):
+        for k in OUTPUT_KEYS:
+            assert torch.equal(h[k], c[k]), k
+    assert torch.equal(view, view_copy) and view_ptr not in ptrs
+    assert core._pool.reused > 0 and len(set(ptrs)) < len(ptrs)  # released blocks were taken again

@@ -45,6 +45,7 @@ class TrackerCore:
         self._state: TrackState | None = None
         self._arrays: tuple | None = None  # numpy views of the state for the numba kernel
         self._raw_clusters: Any = None
+        self._pool = kernels.OutputPool()  # output blocks reused once the caller has let go of them
         backend = self.cfg.backend
         if backend == "numba" and not kernels.AVAILABLE:
             raise RuntimeError("tracker backend 'numba' requested but numba is not installed")
@@ -62,7 +63,7 @@ class TrackerCore:
     def __getstate__(self) -> dict[str, Any]:
         # The numpy views must alias this object's own state tensors: a copy (deepcopy, pickling) rebuilds
         # them from its copied state on its first step, instead of writing into arrays no tensor sees.
-        return {**self.__dict__, "_arrays": None}
+        return {**self.__dict__, "_arrays": None, "_pool": kernels.OutputPool()}
 
     def get_state(self) -> dict[str, Any]:
         """A copy of the tracks and the last scan's clusters (checkpointing; :meth:`set_state` restores)."""
@@ -103,7 +104,7 @@ class TrackerCore:
 
     def _empty(self, batch: int) -> TrackState:
         cells = self.cfg.static_map.size**2 + 1  # one spare cell takes the invalid returns (torch path)
-        return TrackState.empty(batch, self.cfg.max_tracks, cells, self.device)
+        return TrackState.empty(batch, self.cfg.max_tracks, cells, self.device, models=self.model.f.shape[0])
 
     def check_inputs(self, scan: torch.Tensor, odom: torch.Tensor) -> None:
         """Raise a ``ValueError`` naming the expected shape when ``scan`` [B, R] or ``odom`` [B, >=3] is wrong (a
@@ -153,7 +154,9 @@ class TrackerCore:
         if self.use_numba:
             if self._arrays is None:
                 self._arrays = kernels.views(self.state, self.model)
-            out, self._raw_clusters = kernels.step(self.state, scan, odom, self._arrays, self._fp, self._ip, active)
+            out, self._raw_clusters = kernels.step(
+                self.state, scan, odom, self._arrays, self._fp, self._ip, active, self._pool
+            )
         else:
             self.state, clusters = step_torch(self.state, scan, odom, self.cfg, self.model, active)
             self._raw_clusters = {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
@@ -167,11 +168,18 @@ def _side_wall_pose(s, b, dist):
 BACKENDS = ["torch", pytest.param("numba", marks=pytest.mark.skipif(not kernels.AVAILABLE, reason="no numba"))]
 
 
-@pytest.fixture(params=BACKENDS)
-def empty_env(request):
-    """Two empty straight corridors, on the torch reference step and on the fused numba step."""
+@pytest.fixture(scope="module", params=BACKENDS)
+def _empty_env_built(request):
     env = NavEnv(EnvConfig(backend=request.param, **EMPTY_STRAIGHT), num_envs=2, seed=4)
     return env, env.reset()
+
+
+@pytest.fixture
+def empty_env(_empty_env_built):
+    """Two empty straight corridors, on the torch reference step and on the fused numba step: a fresh deep copy
+    of one built env per test (building the worlds on the torch path takes seconds; a test moves the robot)."""
+    env, td = _empty_env_built
+    return copy.deepcopy(env), td.clone()
 
 
 @pytest.mark.parametrize("dist,collides", [(0.15, True), (0.185, True), (0.195, False), (0.25, False)])

@@ -93,6 +93,11 @@ POINTS: dict[str, dict[str, Any]] = {
     "a0_f120_d0.5_s1.2_c120": _animated(0.0, 120.0, 0.5, stop=1.2, cone=120.0),
     "a0_f180_d0.2_s1.2_c120": _animated(0.0, 180.0, 0.2, stop=1.2, cone=120.0),
     "a0_f120_d0.5_s0.8_c120": _animated(0.0, 120.0, 0.5, stop=0.8, cone=120.0),
+    # Screen 6 (after the 90-task confirmation: DWA times out half as often as the paper's): wider and deeper
+    # stop rules around the best point, so that more walkers halt for a robot that waits for them (deadlocks).
+    "a2_f180_d0.2_r0.45_s1.5_c150": _animated(2.0, 180.0, 0.2, rng=0.45, stop=1.5, cone=150.0),
+    "a2_f180_d0.2_r0.45_s1.2_c180": _animated(2.0, 180.0, 0.2, rng=0.45, stop=1.2, cone=180.0),
+    "a2_f180_d0.2_r0.45_s2.0_c120": _animated(2.0, 180.0, 0.2, rng=0.45, stop=2.0, cone=120.0),
     "mix_reactive25_unaware75": {"modes": {"reactive": 0.25, "animated": 0.0, "unaware": 0.75}},
     "mix_reactive50_unaware50": {"modes": {"reactive": 0.5, "animated": 0.0, "unaware": 0.5}},
     "reactive": {"modes": {"reactive": 1.0, "animated": 0.0, "unaware": 0.0}},

@@ -410,3 +410,30 @@ def test_resume_after_kill_minus_nine(tmp_path):
 
     assert rows(tmp_path) == rows(whole)
     assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_init_from_starts_a_fresh_run_with_the_checkpoints_weights(two_runs, tmp_path):
+    """stage.init_from: the new run's actor and critic start as the checkpoint's (a fine-tuning start), not as
+    the seed's random init; a checkpoint of another observation type or a missing file fails naming it."""
+    dirs, _ = two_runs
+    ckpt = load_checkpoint(dirs[0] / "nominal.pt", observation="ogm")
+    stage = nominal_ppo.NominalPPO(_cfg(tmp_path / "ft", "seed=7", f"stage.init_from={dirs[0] / 'nominal.pt'}"))
+    try:
+        stage.setup()
+        for net, key in ((stage.actor, "actor"), (stage.critic, "critic")):
+            for name, value in net.state_dict().items():
+                torch.testing.assert_close(value, ckpt[key][name], rtol=0, atol=0, msg=f"{key}.{name}")
+        fresh = nominal_ppo.NominalPPO(_cfg(tmp_path / "scratch", "seed=7"))
+        try:
+            fresh.setup()
+            state = fresh.actor.state_dict()
+            differs = any(not torch.equal(v, ckpt["actor"][k]) for k, v in state.items() if v.is_floating_point())
+            assert differs  # the check above is not vacuous: a random init is not the checkpoint
+        finally:
+            fresh.unlock()
+    finally:
+        stage.unlock()
+    with pytest.raises(ValueError, match=r"'ogm'.*'dugm'"):
+        nominal_ppo.run(_cfg(tmp_path / "wrong", "observation=dugm", f"stage.init_from={dirs[0] / 'nominal.pt'}"))
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        nominal_ppo.run(_cfg(tmp_path / "missing", f"stage.init_from={tmp_path / 'nope.pt'}"))

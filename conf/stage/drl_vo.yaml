@@ -62,3 +62,4 @@ log:
   window: 200
   curve_every: 10
 progress: true
+init_from: null              # fine-tuning start (conf/stage/nominal.yaml)

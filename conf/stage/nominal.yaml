@@ -38,3 +38,6 @@ log:
   window: 200                 # training episodes in the recent SR/CR/TR and return
   curve_every: 10             # updates between learning-curve redraws (curve.png)
 progress: true                # terminal progress bar
+# Fine-tuning: a policy checkpoint (nominal.pt or a run's checkpoints/latest.pt, same observation and model)
+# whose actor and critic start a fresh run, e.g. init_from=checkpoints/dugm/nominal.pt; null = random init.
+init_from: null

@@ -57,3 +57,4 @@ log:
   window: 200                   # training episodes in the recent SR/CR/TR, return and episode cost
   curve_every: 10
 progress: true
+init_from: null              # fine-tuning start (conf/stage/nominal.yaml)

@@ -227,7 +227,7 @@ def load_checkpoint(
     return ckpt
 
 
-def _load_weights(module: torch.nn.Module, state: Any, path: str | Path, key: str) -> None:
+def load_weights(module: torch.nn.Module, state: Any, path: str | Path, key: str) -> None:
     try:
         module.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError) as e:
@@ -244,7 +244,7 @@ def load_policy(path: str | Path, observation: str, env: EnvBase, config_hash: s
     """The trained actor of ``nominal.pt`` (or a ``latest.pt``) for ``env``; fails on another observation type."""
     ckpt = load_checkpoint(path, observation=observation, config_hash=config_hash, require=("model", "actor"))
     actor = make_actor(env.observation_spec, env.action_spec, ckpt["model"])
-    _load_weights(actor, ckpt["actor"], path, "actor")
+    load_weights(actor, ckpt["actor"], path, "actor")
     return actor
 
 
@@ -256,7 +256,7 @@ def load_rvf(path: str | Path, observation: str | None = None, config_hash: str 
     shapes = ckpt["observation_shapes"]
     spec = Composite(observation=Composite({k: Unbounded(shape=tuple(v)) for k, v in shapes.items()}))
     rvf = make_rvf(spec, ckpt["model"])
-    _load_weights(rvf, ckpt["rvf"], path, "rvf")
+    load_weights(rvf, ckpt["rvf"], path, "rvf")
     return rvf.eval()
 
 

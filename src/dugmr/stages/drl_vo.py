@@ -181,6 +181,7 @@ class DRLVOPPO(NominalPPO):
         self.timers = Timers()
         instrument_env(self.env, self.timers)
         self.actor, self.critic = make_drl_vo_actor_critic(self.env.observation_spec, self.env.action_spec, cfg.model)
+        self.init_weights()
         self.timers.wrap_module(self.actor, "inference")
         ppo = cfg.stage.ppo
         self.gae = GAE(gamma=float(ppo.gamma), lmbda=float(ppo.lmbda), value_network=None, average_gae=False)

@@ -32,6 +32,7 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase, ExcludeTransform, RewardSum, StepCounter, Transform
 from torchrl.objectives.value import GAE
 
+from dugmr.artifacts import load_checkpoint, load_weights
 from dugmr.config import ConfigError, from_dict
 from dugmr.envs import env_state, make_env, set_env_state
 from dugmr.models import count_parameters, make_actor, make_critic
@@ -181,10 +182,22 @@ class NominalPPO(PPOStage):
         instrument_env(self.env, self.timers)
         self.actor = make_actor(self.env.observation_spec, self.env.action_spec, cfg.model)
         self.critic = make_critic(self.env.observation_spec, cfg.model)
+        self.init_weights()
         self.timers.wrap_module(self.actor, "inference")
         # values come from one critic pass per update (bootstrap_values); GAE only does the recursion
         ppo = cfg.stage.ppo
         self.gae = GAE(gamma=float(ppo.gamma), lmbda=float(ppo.lmbda), value_network=None, average_gae=False)
+
+    def init_weights(self) -> None:
+        """``stage.init_from``: actor and critic weights of an earlier policy checkpoint of the same observation
+        type and model config (a fresh run only: :meth:`resume` then loads the run's own checkpoint over it)."""
+        path = self.cfg.stage.get("init_from")
+        if path is None:
+            return
+        ckpt = load_checkpoint(path, observation=str(self.cfg.observation.name), require=("model", "actor", "critic"))
+        load_weights(self.actor, ckpt["actor"], path, "actor")
+        load_weights(self.critic, ckpt["critic"], path, "critic")
+        print(f"{self.name}: actor and critic initialised from {path}", flush=True)
 
     def make_collector(self, remaining: int) -> None:
         cfg, st = self.cfg, self.cfg.stage

@@ -214,10 +214,16 @@ class NominalStage:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     log: NominalLogConfig = field(default_factory=NominalLogConfig)
     progress: bool = True
+    # A policy checkpoint (nominal.pt or a run's latest.pt) whose actor and critic weights start a fresh run
+    # (fine-tuning on another training distribution); null = random initialisation. A resumed run continues
+    # from its own checkpoint and ignores it.
+    init_from: str | None = None
 
     def validate(self, p: str) -> None:
         _check_batch(p, self.num_envs, self.frames_per_batch, self.total_frames)
         check_threads(f"{p}num_threads", self.num_threads)
+        if self.init_from is not None and not str(self.init_from).strip():
+            raise ConfigError(f"{p}init_from is empty; give a checkpoint path or null")
         if self.frames_per_batch % self.num_envs:  # the collector steps every env the same number of times
             raise ConfigError(
                 f"{p}frames_per_batch={self.frames_per_batch} must be a multiple of {p}num_envs={self.num_envs}"

@@ -437,3 +437,42 @@ def test_init_from_starts_a_fresh_run_with_the_checkpoints_weights(two_runs, tmp
         nominal_ppo.run(_cfg(tmp_path / "wrong", "observation=dugm", f"stage.init_from={dirs[0] / 'nominal.pt'}"))
     with pytest.raises(FileNotFoundError, match="nope.pt"):
         nominal_ppo.run(_cfg(tmp_path / "missing", f"stage.init_from={tmp_path / 'nope.pt'}"))
+
+
+def test_a_portable_checkpoint_resumes_elsewhere_without_the_collection_state(tmp_path, monkeypatch):
+    """scripts/portable_checkpoint.py: latest.pt without the collector's state (what a committed, resumable
+    checkpoint of a long run is) resumes in another directory and finishes the frame count."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import portable_checkpoint
+
+    run = tmp_path / "run"
+    cfg = _cfg(run, "stage.total_frames=128", "stage.checkpoint.every=2", "stage.log.curve_every=1")
+    calls = {"n": 0}
+    real_plot = nominal_ppo.plot_curves
+
+    def crash_on_third(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real_plot(*args, **kwargs)
+
+    monkeypatch.setattr(nominal_ppo, "plot_curves", crash_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        nominal_ppo.run(cfg)
+    monkeypatch.setattr(nominal_ppo, "plot_curves", real_plot)
+    moved = tmp_path / "elsewhere"
+    assert portable_checkpoint.main([str(run), str(moved)]) == 0
+    full = torch.load(run / "checkpoints" / "latest.pt", weights_only=False)
+    small = torch.load(moved / "checkpoints" / "latest.pt", weights_only=False)
+    assert full["collector"] is not None and small["collector"] is None
+    assert small["frames"] == 64 and set(small) == set(full)
+    for k in ("actor", "critic"):
+        assert all(torch.equal(small[k][n], full[k][n]) for n in full[k])
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        again = compose(config_name="config", overrides=["stage=nominal", f"resume={moved}", "run_dir=ignored"])
+    result = nominal_ppo.run(again)
+    assert result["frames"] == 128 and result["updates"] == 4
+    rows = [json.loads(line) for line in (moved / "metrics.jsonl").read_text().splitlines()]
+    assert [r["frames"] for r in rows] == [32, 64, 96, 128]
+    with pytest.raises(FileNotFoundError, match="no checkpoints/latest.pt"):
+        portable_checkpoint.main([str(tmp_path / "nothing"), str(tmp_path / "dst")])

@@ -180,12 +180,14 @@ def test_same_seed_gives_identical_first_update(two_runs):
         assert torch.equal(a["critic"][k], b["critic"][k]), k
 
 
-def test_resume_after_an_interruption_continues_the_frame_count(tmp_path, monkeypatch):
-    cfg = _cfg(tmp_path, "stage.total_frames=128", "stage.checkpoint.every=2", "stage.log.curve_every=1")
+def _interrupted_run(run_dir: Path, monkeypatch) -> None:
+    """A 4-update run into ``run_dir`` interrupted after update 3 is logged, before update 4 (latest.pt is
+    update 2's)."""
+    cfg = _cfg(run_dir, "stage.total_frames=128", "stage.checkpoint.every=2", "stage.log.curve_every=1")
     calls = {"n": 0}
     real_plot = nominal_ppo.plot_curves
 
-    def crash_on_third(*args, **kwargs):  # after update 3 is logged, before update 4: latest.pt is update 2
+    def crash_on_third(*args, **kwargs):
         calls["n"] += 1
         if calls["n"] == 3:
             raise KeyboardInterrupt
@@ -194,8 +196,12 @@ def test_resume_after_an_interruption_continues_the_frame_count(tmp_path, monkey
     monkeypatch.setattr(nominal_ppo, "plot_curves", crash_on_third)
     with pytest.raises(KeyboardInterrupt):
         nominal_ppo.run(cfg)
-    assert torch.load(tmp_path / "checkpoints" / "latest.pt", weights_only=False)["frames"] == 64
     monkeypatch.setattr(nominal_ppo, "plot_curves", real_plot)
+
+
+def test_resume_after_an_interruption_continues_the_frame_count(tmp_path, monkeypatch):
+    _interrupted_run(tmp_path, monkeypatch)
+    assert torch.load(tmp_path / "checkpoints" / "latest.pt", weights_only=False)["frames"] == 64
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         again = compose(config_name="config", overrides=["stage=nominal", f"resume={tmp_path}", "run_dir=ignored"])
     result = nominal_ppo.run(again)
@@ -446,20 +452,7 @@ def test_a_portable_checkpoint_resumes_elsewhere_without_the_collection_state(tm
     import portable_checkpoint
 
     run = tmp_path / "run"
-    cfg = _cfg(run, "stage.total_frames=128", "stage.checkpoint.every=2", "stage.log.curve_every=1")
-    calls = {"n": 0}
-    real_plot = nominal_ppo.plot_curves
-
-    def crash_on_third(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return real_plot(*args, **kwargs)
-
-    monkeypatch.setattr(nominal_ppo, "plot_curves", crash_on_third)
-    with pytest.raises(KeyboardInterrupt):
-        nominal_ppo.run(cfg)
-    monkeypatch.setattr(nominal_ppo, "plot_curves", real_plot)
+    _interrupted_run(run, monkeypatch)
     moved = tmp_path / "elsewhere"
     assert portable_checkpoint.main([str(run), str(moved)]) == 0
     full = torch.load(run / "checkpoints" / "latest.pt", weights_only=False)

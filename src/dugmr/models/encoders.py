@@ -75,9 +75,10 @@ class GridEncoder(nn.Module):
         self.in_channels, self.size, self.out_dim = in_channels, size, out
 
     # With gradients on (the PPO/RVF updates) the input goes channels-last: oneDNN's weight gradient of the
-    # 4 x 4 / 4 patch convolution over [512, C, 64, 64] is 2-3x faster in that layout (a whole DUGM PPO update
-    # 2x: docs/training.md, "Throughput"; scripts/bench_update.py). The function is the same up to the order
-    # of float sums; inference (collection, evaluation, deployment) keeps NCHW, which is as fast there.
+    # 4 x 4 / 4 patch convolution over [512, C, 64, 64] is 2-3x faster in that layout (a whole DUGM PPO
+    # update 1.4-2x on a shared machine: docs/training.md, "Throughput"; scripts/bench_update.py). The
+    # function is the same up to the order of float sums; inference (collection, evaluation, deployment)
+    # keeps NCHW, which is as fast there.
     channels_last_backward: bool = True
 
     def forward(self, grid: torch.Tensor) -> torch.Tensor:

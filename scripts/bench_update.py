@@ -9,7 +9,8 @@ env-steps with the untrained actor) and computes its advantages, then times ``op
 passes of ``ppo.minibatch_size`` minibatches, Adam, gradient clipping) on copies of the same networks and the
 same batch, alternating the two layouts ``--rounds`` times (one warm-up call each first). Both layouts start
 from identical weights and minibatch order, so the script also prints how far their updated weights ended
-apart (float-sum order only: a few 1e-6 relative). Prints a Markdown table; ``--json`` also writes it.
+apart (the largest relative difference over all tensors; 3.6e-3 on 2026-12-17, AMD EPYC: the float-sum order,
+amplified by Adam's normalised steps where gradients are near zero). Prints a Markdown table; ``--json`` also writes it.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import platform
 import statistics
 import sys
 import tempfile
@@ -30,18 +30,9 @@ from hydra import compose, initialize_config_dir
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from dugmr.benchmark.machine import cpu_model  # noqa: E402
 from dugmr.models.encoders import GridEncoder  # noqa: E402
 from dugmr.stages.nominal_ppo import NominalPPO  # noqa: E402
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,15 +68,13 @@ def main(argv: list[str] | None = None) -> int:
 
         one(True), one(False)  # warm-up: allocator, oneDNN primitive caches
         times: dict[bool, list[float]] = {True: [], False: []}
+        weights: dict[bool, dict[str, torch.Tensor]] = {}
         for _ in range(args.rounds):
             for layout in (False, True):
-                s, weights = one(layout)
+                s, weights[layout] = one(layout)
                 times[layout].append(s)
-                if layout:
-                    w_on = weights
-                else:
-                    w_off = weights
         GridEncoder.channels_last_backward = True
+        w_on, w_off = weights[True], weights[False]
         rel = max(
             float((w_on[k] - w_off[k]).norm() / max(float(w_off[k].norm()), 1e-12))
             for k in w_off
